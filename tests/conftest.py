@@ -1,0 +1,12 @@
+"""Shared test set-up: JAX's persistent compilation cache in a folder CI keeps."""
+
+import os
+import pathlib
+
+import jax
+
+_CACHE = pathlib.Path(os.environ.get("MJXFALL_TEST_CACHE", pathlib.Path(__file__).parent.parent / ".cache" / "jax"))
+_CACHE.mkdir(parents=True, exist_ok=True)
+jax.config.update("jax_compilation_cache_dir", str(_CACHE))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
