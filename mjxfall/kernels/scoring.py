@@ -1,0 +1,90 @@
+"""Fall direction scores (DESIGN 3.2, our reconstruction of the paper's eqs. 2-4).
+
+Lower is safer. For a direction theta and the region j* that contains it (or
+else the region nearest to it):
+
+  s1 = 1 - D_j* / D_max inside a region, 1 outside   (prefer wide regions)
+  s2 = d(theta, b_j*) / (D_j* / 2)                    (prefer the bisector)
+  s  = w1 * s1 + w2 * s2,  w2 = 1 - w1
+
+so s <= 1 exactly inside a safe region (for w1 < 1), s = 0 only on the
+bisector of the widest region, s = 0 everywhere when the whole circle is
+free and s = +inf when no region exists.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from mjxfall.kernels.angles import TWO_PI, angular_distance, mod_2pi, wrap_angle
+from mjxfall.kernels.geometry import ANGLE_EPS, SafeRegions
+
+# Two regions closer than this (rad) to theta count as equally near (tie rule).
+_TIE_EPS = 1e-6
+
+
+def _region_of(theta, regions: SafeRegions):
+    """Index of the region containing theta, else of the nearest one.
+
+    Nearness is the angular distance to a region's nearer edge; ties go to
+    the wider region, then to the lower index.
+
+    Args:
+      theta: directions, rad, any shape S.
+      regions: SafeRegions of size N.
+
+    Returns:
+      (index int32 of shape S, inside bool of shape S).
+    """
+    offset = mod_2pi(theta[..., None] - regions.start)
+    inside = regions.valid & (offset <= regions.width)
+    edge_distance = jnp.minimum(offset - regions.width, TWO_PI - offset)
+    distance = jnp.where(inside, 0.0, edge_distance)
+    distance = jnp.where(regions.valid, distance, jnp.inf)
+    nearest = jnp.min(distance, axis=-1, keepdims=True)
+    tied = regions.valid & (distance <= nearest + _TIE_EPS)
+    index = jnp.argmax(jnp.where(tied, regions.width, -1.0), axis=-1)
+    return index, jnp.any(inside, axis=-1)
+
+
+def score_directions(theta, regions: SafeRegions, w1=0.5):
+    """Score fall directions against safe regions; lower is safer.
+
+    Args:
+      theta: directions, rad, any shape.
+      regions: SafeRegions of one scene (unbatched; vmap for many scenes).
+      w1: weight of the width term s1, in [0, 1); w2 = 1 - w1.
+
+    Returns:
+      Scores with the shape of theta: <= 1 inside a safe region, > 1
+      outside, 0 everywhere if the whole circle is free, +inf if no region.
+    """
+    theta = jnp.asarray(theta, dtype=jnp.result_type(theta, regions.start))
+    index, inside = _region_of(theta, regions)
+    width = regions.width[index]
+    widest = jnp.max(jnp.where(regions.valid, regions.width, 0.0))
+    s1 = jnp.where(inside, 1.0 - width / jnp.where(widest > 0, widest, 1.0), 1.0)
+    s2 = angular_distance(theta, regions.bisector[index]) / (0.5 * jnp.maximum(width, ANGLE_EPS))
+    score = w1 * s1 + (1.0 - w1) * s2
+    score = jnp.where(width >= TWO_PI - ANGLE_EPS, 0.0, score)
+    return jnp.where(jnp.any(regions.valid), score, jnp.inf).astype(theta.dtype)
+
+
+def nearest_safe_bisector(theta, regions: SafeRegions):
+    """Direction to steer a fall towards: the bisector of theta's region.
+
+    The region is the one containing theta, else the nearest (ties to the
+    wider). When the whole circle is free, or when no region exists, there is
+    nothing to steer towards and theta itself is returned.
+
+    Args:
+      theta: directions, rad, any shape.
+      regions: SafeRegions of one scene.
+
+    Returns:
+      Angles wrapped to [-pi, pi), shape of theta.
+    """
+    theta = jnp.asarray(theta, dtype=jnp.result_type(theta, regions.start))
+    index, _ = _region_of(theta, regions)
+    keep = (regions.width[index] >= TWO_PI - ANGLE_EPS) | ~jnp.any(regions.valid)
+    return wrap_angle(jnp.where(keep, theta, regions.bisector[index])).astype(theta.dtype)

@@ -1,0 +1,1 @@
+"""Sweeps: validated configs, grids, runners."""

@@ -1,0 +1,148 @@
+"""Fall direction scores (DESIGN 3.2) against the spec's formulas evaluated directly in NumPy."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjxfall
+from tests import reference
+from tests.test_geometry import ROBOT_HEIGHT, ROBOT_RADIUS, random_scenes
+
+TWO_PI = 2 * np.pi
+THETA = np.linspace(-np.pi, np.pi, 10_000, endpoint=False) + 3e-5
+
+
+def _regions(objects):
+    return mjxfall.safe_fall_regions(objects, ROBOT_RADIUS, ROBOT_HEIGHT)
+
+
+scores_batched = jax.jit(jax.vmap(lambda o, t: mjxfall.score_directions(t, _regions(o)), in_axes=(0, None)))
+bisector_batched = jax.jit(jax.vmap(lambda o, t: mjxfall.nearest_safe_bisector(t, _regions(o)), in_axes=(0, None)))
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return random_scenes(2, 24)
+
+
+@pytest.fixture(scope="module")
+def scores(scenes):
+    return np.asarray(scores_batched(jnp.asarray(scenes), jnp.asarray(THETA, jnp.float32)))
+
+
+def _near_edge(theta, regions, tol=1e-4):
+    edges = [e for s, w in regions for e in (s, s + w)]
+    if not edges:
+        return np.zeros(theta.shape, bool)
+    return np.min(np.abs(reference.wrap(theta[:, None] - np.array(edges)[None, :])), axis=1) < tol
+
+
+def test_scores_match_the_formulas_on_10k_directions(scenes, scores):
+    for i, scene in enumerate(scenes):
+        regions = reference.safe_regions(scene, ROBOT_RADIUS, ROBOT_HEIGHT)
+        want = reference.scores(THETA, regions)
+        keep = ~_near_edge(THETA, regions)
+        np.testing.assert_allclose(scores[i][keep], want[keep], rtol=2e-4, atol=2e-4)
+
+
+def test_score_at_most_one_exactly_inside_safe_regions(scenes, scores):
+    for i, scene in enumerate(scenes):
+        regions = reference.safe_regions(scene, ROBOT_RADIUS, ROBOT_HEIGHT)
+        inside = np.zeros(THETA.shape, bool)
+        for s, w in regions:
+            inside |= (THETA - s) % TWO_PI <= w
+        keep = ~_near_edge(THETA, regions)
+        assert np.all(scores[i][keep & inside] <= 1.0)
+        assert np.all(scores[i][keep & ~inside] > 1.0)
+
+
+def test_zero_only_on_the_bisector_of_the_widest_region(scenes):
+    for scene in scenes[:8]:
+        regions = _regions(jnp.asarray(scene))
+        valid = np.asarray(regions.valid)
+        widest = np.argmax(np.where(valid, np.asarray(regions.width), -1))
+        bisector = np.asarray(regions.bisector)[widest]
+        assert float(mjxfall.score_directions(bisector, regions)) == pytest.approx(0.0, abs=1e-5)
+        others = np.asarray(regions.bisector)[valid & (np.arange(len(valid)) != widest)]
+        if len(others):
+            assert np.all(np.asarray(mjxfall.score_directions(others, regions)) > 1e-3)
+
+
+def test_whole_circle_free_scores_zero_everywhere():
+    regions = _regions(jnp.zeros((3, 3)))
+    np.testing.assert_array_equal(np.asarray(mjxfall.score_directions(jnp.asarray(THETA), regions)), 0.0)
+
+
+def test_theta_broadcasts_over_any_shape(scenes, scores):
+    grid = jnp.asarray(THETA[:120].reshape(2, 3, 20), jnp.float32)
+    out = mjxfall.score_directions(grid, _regions(jnp.asarray(scenes[0])))
+    assert out.shape == (2, 3, 20)
+    np.testing.assert_allclose(np.asarray(out).ravel(), scores[0][:120], rtol=1e-6)
+
+
+def test_weights_w1_shift_the_balance(scenes):
+    regions_np = reference.safe_regions(scenes[3], ROBOT_RADIUS, ROBOT_HEIGHT)
+    regions = _regions(jnp.asarray(scenes[3]))
+    keep = ~_near_edge(THETA, regions_np)
+    for w1 in (0.0, 0.25, 0.9):
+        got = np.asarray(mjxfall.score_directions(jnp.asarray(THETA), regions, w1=w1))
+        np.testing.assert_allclose(got[keep], reference.scores(THETA, regions_np, w1=w1)[keep], rtol=2e-4, atol=2e-4)
+
+
+def test_nearest_safe_bisector_inside_and_outside(scenes):
+    bis = np.asarray(bisector_batched(jnp.asarray(scenes), jnp.asarray(THETA[::50], jnp.float32)))
+    for i, scene in enumerate(scenes):
+        regions = reference.safe_regions(scene, ROBOT_RADIUS, ROBOT_HEIGHT)
+        for t, got in zip(THETA[::50], bis[i]):
+            best = None
+            for s, w in regions:
+                offset = (t - s) % TWO_PI
+                dist = 0.0 if offset <= w else min(offset - w, TWO_PI - offset)
+                if best is None or (dist, -w) < best[0]:
+                    best = ((dist, -w), s + w / 2, w)
+            want = t if best[2] >= TWO_PI - 1e-9 else best[1]
+            assert abs(reference.wrap(got - want)) < 1e-4
+
+
+def test_bisector_keeps_theta_when_nothing_to_steer_to():
+    theta = jnp.array([0.3, -2.0])
+    free = _regions(jnp.zeros((2, 3)))
+    np.testing.assert_allclose(np.asarray(mjxfall.nearest_safe_bisector(theta, free)), [0.3, -2.0], atol=1e-6)
+
+
+def test_gradients_finite_away_from_edges(scenes):
+    def total(objects, theta):
+        return jnp.sum(mjxfall.score_directions(theta, _regions(objects)))
+
+    theta = jnp.asarray(THETA[::997], jnp.float32)
+    for scene in scenes[:6]:
+        g_obj, g_theta = jax.grad(total, argnums=(0, 1))(jnp.asarray(scene), theta)
+        assert np.all(np.isfinite(np.asarray(g_obj))) and np.all(np.isfinite(np.asarray(g_theta)))
+    # The width term is smooth in the object's position: check one derivative by central differences.
+    scene = jnp.asarray(scenes[1])
+    t = jnp.asarray([float(THETA[1234])])
+    eps = 1e-3
+    g = jax.grad(lambda o: total(o, t))(scene)
+    with jax.enable_x64(True):
+        s64 = jnp.asarray(scenes[1], jnp.float64)
+        bump = jnp.zeros_like(s64).at[0, 0].set(eps)
+        fd = (total(s64 + bump, t.astype(jnp.float64)) - total(s64 - bump, t.astype(jnp.float64))) / (2 * eps)
+    assert float(g[0, 0]) == pytest.approx(float(fd), rel=2e-2, abs=2e-3)
+
+
+def test_float32_matches_float64(scenes, scores):
+    with jax.enable_x64(True):
+        s64 = jax.vmap(lambda o: mjxfall.score_directions(jnp.asarray(THETA), _regions(o)))(
+            jnp.asarray(scenes, jnp.float64)
+        )
+        assert s64.dtype == jnp.float64
+    s64 = np.asarray(s64)
+    for i, scene in enumerate(scenes):
+        keep = ~_near_edge(THETA, reference.safe_regions(scene, ROBOT_RADIUS, ROBOT_HEIGHT), tol=1e-3)
+        np.testing.assert_allclose(scores[i][keep], s64[i][keep], rtol=1e-4, atol=1e-4)
+
+
+def test_jit_equals_no_jit(scenes, scores):
+    eager = np.asarray(mjxfall.score_directions(jnp.asarray(THETA, jnp.float32), _regions(jnp.asarray(scenes[5]))))
+    np.testing.assert_allclose(eager, scores[5], rtol=1e-6, atol=1e-6)
