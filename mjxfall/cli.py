@@ -90,6 +90,82 @@ def scene(
     console.print(f"picture: {out}")
 
 
+@app.command()
+def plan(
+    scene_file: Annotated[pathlib.Path, typer.Option("--scene", help="Scene TOML file.")] = pathlib.Path(
+        "sweeps/figure1_scene.toml"
+    ),
+    direction: Annotated[float, typer.Option(help="Push direction, deg counter-clockwise from forward.")] = 0.0,
+    force: Annotated[float, typer.Option(help="Push force, N.")] = 230.0,
+    duration: Annotated[float, typer.Option(help="Push duration, s.")] = 0.1,
+    height: Annotated[Optional[float], typer.Option(help="Height of the push above the ground, m (default: CoM height).")] = None,
+    out: Annotated[pathlib.Path, typer.Option("--out", "-o", help="PNG to write.")] = pathlib.Path("out/plan.png"),
+    as_json: Annotated[bool, typer.Option("--json", help="Print the plan as JSON.")] = False,
+) -> None:
+    """Plan the fall of one push and draw it (the paper's Figure 1 view)."""
+    import math
+
+    if not math.isfinite(direction):
+        raise UserError(f"--direction: must be a finite number of degrees (got {direction})")
+    if not (math.isfinite(force) and force > 0):
+        raise UserError(f"--force: must be a positive number of newtons (got {force})")
+    if not (math.isfinite(duration) and 0 < duration <= 2.0):
+        raise UserError(f"--duration: must be in (0, 2] s (got {duration})")
+    if height is not None and not (math.isfinite(height) and height > 0):
+        raise UserError(f"--height: must be a positive number of metres (got {height})")
+    if out.suffix.lower() != ".png":
+        raise UserError(f"--out: must end in .png (got {out})")
+    spec = load_scene_or_fail(scene_file)
+
+    from mjxfall.sweep.single import plan_one
+
+    report, fig = plan_one(spec, direction, force, duration, height)
+    from mjxfall.report import plots
+
+    plots.save_figure(fig, out)
+    report["picture"] = str(out)
+    if as_json:
+        typer.echo(json.dumps(report, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    push = report["push"]
+    console.print(
+        f"push {push['force_n']:.0f} N for {push['duration_s']:.2f} s towards {push['direction_deg']:.0f} deg "
+        f"on scene '{report['scene']}'"
+    )
+    if not report["fall_triggered"]:
+        console.print("no fall: the capture point stays inside the support polygon (the robot recovers)")
+        console.print(f"picture: {out}")
+        return
+    p = report["plan"]
+    console.print(
+        f"control trigger at {report['control_trigger_time_s']:.2f} s ({'steady' if report['steady'] else 'time limit'}); "
+        f"{report['n_safe_regions']} safe region(s)"
+    )
+    table = Table(title="candidates (valid ones, best first)")
+    for col in ("#", "strategy", "target (m)", "direction (deg)", "score", "touchdown (s)"):
+        table.add_column(col, justify="right")
+    for c in sorted((c for c in report["candidates"] if c["valid"]), key=lambda c: c["score"])[:12]:
+        target = "" if c["target_m"] is None else f"({c['target_m'][0]:+.2f}, {c['target_m'][1]:+.2f})"
+        table.add_row(
+            str(c["index"]), c["strategy"], target, f"{c['direction_deg']:.1f}", f"{c['score']:.3f}", f"{c['time_s']:.2f}"
+        )
+    console.print(table)
+    shaping = f", partial inertia shaping towards {p['desired_direction_deg']:.1f} deg" if p["partial_shaping"] else ""
+    flag = " (unavoidable: no safe region)" if p["unavoidable"] else ""
+    if p["catches_fall"]:
+        console.print(f"chosen: [bold]{p['strategy']}[/bold] -> the step catches the fall (no touchdown predicted)")
+    else:
+        console.print(
+            f"chosen: [bold]{p['strategy']}[/bold] -> falls towards {p['predicted_direction_deg']:.1f} deg, "
+            f"score {p['predicted_score']:.3f}{shaping}{flag}"
+        )
+    console.print(f"picture: {out}")
+
+
 def load_scene_or_fail(path: pathlib.Path):
     from mjxfall.sweep.config import load_scene
 

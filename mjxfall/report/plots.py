@@ -18,7 +18,7 @@ _OBJECT = "#8c5a3c"
 _GROWN = "#c0392b"
 
 
-def draw_topdown(ax, objects, names, robot_radius, reach, regions, *, view_radius=None):
+def draw_topdown(ax, objects, names, robot_radius, reach, regions, *, view_radius=None, origin=(0.0, 0.0)):
     """Objects, grown objects, robot circle, reach circle and safe cones.
 
     Args:
@@ -26,9 +26,11 @@ def draw_topdown(ax, objects, names, robot_radius, reach, regions, *, view_radiu
       objects: (N, 3) rows [x, y, r], m.
       names: N labels (may be empty strings).
       robot_radius: m. reach: m, radius of the counting circle.
-      regions: a SafeRegions (start, width, valid), rad.
+      regions: a SafeRegions (start, width, valid), rad, about ``origin``.
       view_radius: half-size of the view, m (default from the objects).
+      origin: (2,) the CoM ground projection the regions are measured from, m.
     """
+    ox, oy = (float(v) for v in origin)
     objects = np.asarray(objects, dtype=float).reshape(-1, 3)
     start, width, valid = (np.asarray(a) for a in (regions.start, regions.width, regions.valid))
     extent = max([reach * 0.75] + [np.hypot(x, y) + r + robot_radius for x, y, r in objects])
@@ -36,20 +38,21 @@ def draw_topdown(ax, objects, names, robot_radius, reach, regions, *, view_radiu
     cone_radius = view_radius * 1.5
     for s, w in zip(start[valid], width[valid]):
         ax.add_patch(
-            patches.Wedge((0, 0), cone_radius, np.degrees(s), np.degrees(s + w), color=_SAFE, alpha=0.15, lw=0)
+            patches.Wedge((ox, oy), cone_radius, np.degrees(s), np.degrees(s + w), color=_SAFE, alpha=0.15, lw=0)
         )
         for edge in (s, s + w):
-            ax.plot([0, cone_radius * np.cos(edge)], [0, cone_radius * np.sin(edge)], color=_SAFE, lw=0.8, alpha=0.6)
-    ax.add_patch(patches.Circle((0, 0), reach, fill=False, ls=":", color="0.5", lw=1))
-    ax.text(reach / np.sqrt(2), -reach / np.sqrt(2), "reach", color="0.45", fontsize=7, ha="left", va="top")
+            ax.plot(
+                [ox, ox + cone_radius * np.cos(edge)], [oy, oy + cone_radius * np.sin(edge)], color=_SAFE, lw=0.8, alpha=0.6
+            )
+    ax.add_patch(patches.Circle((ox, oy), reach, fill=False, ls=":", color="0.5", lw=1))
+    ax.text(ox + reach / np.sqrt(2), oy - reach / np.sqrt(2), "reach", color="0.45", fontsize=7, ha="left", va="top")
     for (x, y, r), name in zip(objects, names):
         ax.add_patch(patches.Circle((x, y), r + robot_radius, fill=False, ls="--", color=_GROWN, lw=1))
         ax.add_patch(patches.Circle((x, y), r, color=_OBJECT, alpha=0.85))
         if name:
             ax.text(x, y, name, ha="center", va="center", fontsize=7, color="white")
-    ax.add_patch(patches.Circle((0, 0), robot_radius, fill=False, color="0.2", lw=1.2))
-    ax.plot([0], [0], "k+", ms=8)
-    ax.annotate("", xy=(robot_radius, 0), xytext=(0, 0), arrowprops=dict(arrowstyle="->", color="0.2"))
+    ax.add_patch(patches.Circle((ox, oy), robot_radius, fill=False, color="0.2", lw=1.2))
+    ax.plot([ox], [oy], "k+", ms=8)
     ax.set_xlim(-view_radius, view_radius)
     ax.set_ylim(-view_radius, view_radius)
     ax.set_aspect("equal")
@@ -79,6 +82,117 @@ def draw_score_polar(ax, theta, scores, regions):
     ax.set_ylim(0, top)
     ax.set_title("fall direction score (lower is safer)", fontsize=9)
     ax.legend(loc="lower left", bbox_to_anchor=(-0.15, -0.15), fontsize=7)
+
+
+def draw_plan(ax, plan, state, path, sole_half_extents, view_radius, *, labels):
+    """Candidates, chosen strategy, desired direction, step targets and CoM path over a top-down view.
+
+    Args:
+      ax: the Axes already holding ``draw_topdown``.
+      plan: a host (NumPy) Plan of one push. state: its RobotState (host).
+      path: (T, 3) predicted CoM path of the chosen candidate, m.
+      sole_half_extents: (2, 2) m. view_radius: m.
+      labels: strategy labels indexed by Strategy value.
+
+    Returns:
+      The ScalarMappable of the score colours (for a colour bar).
+    """
+    cmap = plt.get_cmap("RdYlGn_r")
+    norm = matplotlib.colors.Normalize(vmin=0.0, vmax=2.0)
+    cands = plan.candidates
+    origin = np.asarray(state.com_pos[:2], float)
+    ray = 0.92 * view_radius
+    for k in np.flatnonzero(cands.valid):
+        colour = cmap(norm(min(float(cands.score[k]), 2.0)))
+        d = float(cands.direction[k])
+        falls = bool(cands.falls[k])
+        if falls:  # a candidate that catches the fall has no fall direction to draw
+            ax.plot(
+                [origin[0], origin[0] + ray * np.cos(d)], [origin[1], origin[1] + ray * np.sin(d)],
+                color=colour, lw=0.9, alpha=0.8, zorder=3,
+            )
+        if np.all(np.isfinite(cands.target[k])):
+            style = dict(marker="o", ms=4, color=colour, mec="0.3", mew=0.4) if falls else dict(
+                marker="o", ms=6, mfc="none", mec="#1f5fbf", mew=1.2
+            )
+            ax.plot(*cands.target[k], ls="none", zorder=4, **style)
+    ax.plot([], [], ls="none", marker="o", ms=6, mfc="none", mec="#1f5fbf", mew=1.2, label="step that catches the fall")
+    for foot in range(2):
+        corners = _rectangle(state.sole_centers[foot], state.sole_yaws[foot], sole_half_extents[foot])
+        ax.add_patch(patches.Polygon(corners, closed=True, fill=True, color="0.35", alpha=0.6, zorder=4))
+    chosen = int(plan.chosen)
+    d = float(plan.predicted_direction)
+    if bool(cands.falls[chosen]):
+        ax.annotate(
+            "", xy=(origin[0] + ray * np.cos(d), origin[1] + ray * np.sin(d)), xytext=tuple(origin),
+            arrowprops=dict(arrowstyle="-|>", color="k", lw=2.2), zorder=6,
+        )
+        ax.text(
+            origin[0] + 1.02 * ray * np.cos(d), origin[1] + 1.02 * ray * np.sin(d),
+            labels[int(plan.strategy)], fontsize=8, weight="bold", ha="center", va="center", zorder=7,
+        )
+    if bool(plan.partial_shaping):
+        dd = float(plan.desired_direction)
+        ax.annotate(
+            "", xy=(origin[0] + ray * np.cos(dd), origin[1] + ray * np.sin(dd)), xytext=tuple(origin),
+            arrowprops=dict(arrowstyle="-|>", color="#1f5fbf", lw=1.8, ls="--"), zorder=6,
+        )
+        ax.text(
+            origin[0] + 1.05 * ray * np.cos(dd), origin[1] + 1.05 * ray * np.sin(dd), "desired",
+            color="#1f5fbf", fontsize=7, ha="center", va="center",
+        )
+    if np.all(np.isfinite(plan.step_target)):
+        ax.plot(*plan.step_target, "*", ms=13, color="k", mec="w", zorder=8)
+    path = np.asarray(path, float)
+    ax.plot(path[:, 0], path[:, 1], color="#6a1b9a", lw=2.0, zorder=5, label="predicted CoM path")
+    caught = "" if bool(cands.falls[chosen]) else ", catches the fall"
+    ax.plot([], [], color="k", lw=2.2, label=f"chosen: {labels[int(plan.strategy)]} (candidate {chosen}{caught})")
+    ax.legend(loc="upper left", fontsize=7)
+    return matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
+
+
+def _rectangle(center, yaw, half):
+    signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float)
+    local = signs * np.asarray(half, float)
+    c, s = np.cos(float(yaw)), np.sin(float(yaw))
+    return np.asarray(center, float) + local @ np.array([[c, s], [-s, c]])
+
+
+def plan_figure(objects, names, robot_radius, reach, plan, state, path, sole_half_extents, title, labels, w1=0.5):
+    """Figure 1 of the paper for one push: the scene with every candidate, and the polar scores."""
+    fig = plt.figure(figsize=(11.5, 5.4))
+    ax_map = fig.add_subplot(1, 2, 1)
+    ax_polar = fig.add_subplot(1, 2, 2, projection="polar")
+    origin = np.asarray(state.com_pos[:2], float)
+    objects = np.asarray(objects, float).reshape(-1, 3)
+    extent = max([reach * 0.75] + [np.hypot(x - origin[0], y - origin[1]) + r + robot_radius for x, y, r in objects])
+    view = 1.15 * extent
+    draw_topdown(ax_map, objects, names, robot_radius, reach, plan.regions, view_radius=view, origin=origin)
+    ax_map.set_xlim(origin[0] - view, origin[0] + view)
+    ax_map.set_ylim(origin[1] - view, origin[1] + view)
+    mappable = draw_plan(ax_map, plan, state, path, sole_half_extents, view, labels=labels)
+    fig.colorbar(mappable, ax=ax_map, fraction=0.04, pad=0.02, label="candidate score (lower is safer)")
+    ax_map.set_title(title, fontsize=10)
+    cands = plan.candidates
+    theta = np.linspace(0.0, 2 * np.pi, 721)
+    from mjxfall.kernels.scoring import score_directions
+
+    scores = np.asarray(score_directions(theta, plan.regions, w1))
+    draw_score_polar(ax_polar, theta, scores, plan.regions)
+    valid = np.asarray(cands.valid, bool) & np.asarray(cands.falls, bool)
+    top = ax_polar.get_ylim()[1]
+    shown = np.minimum(np.where(np.isfinite(cands.score), cands.score, top), top)
+    ax_polar.scatter(
+        np.asarray(cands.direction)[valid], shown[valid], c=np.minimum(cands.score[valid], 2.0),
+        cmap="RdYlGn_r", vmin=0, vmax=2, s=18, edgecolors="0.2", linewidths=0.4, zorder=5,
+    )
+    if bool(cands.falls[int(plan.chosen)]):
+        ax_polar.scatter(
+            [float(plan.predicted_direction)], [min(float(plan.predicted_score), top)], marker="*", s=160, color="k",
+            zorder=6,
+        )
+    fig.tight_layout()
+    return fig
 
 
 def scene_figure(objects, names, robot_radius, reach, regions, theta, scores, title):

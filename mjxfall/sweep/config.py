@@ -60,11 +60,65 @@ class Scene(_Strict):
         return np.asarray(rows, dtype=np.float32).reshape(-1, 3)
 
 
+def _default(name):
+    from mjxfall.kernels.planner import PLANNER_DEFAULTS
+
+    value = PLANNER_DEFAULTS[name]
+    return list(value) if isinstance(value, tuple) else value
+
+
+class PlannerSettings(_Strict):
+    """The ``[planner]`` table: candidate grid, score weight, triggers, time grid.
+
+    Units at this boundary are degrees, metres and seconds; the defaults are
+    ``mjxfall.kernels.planner.PLANNER_DEFAULTS``.
+    """
+
+    step_radii: list[PositiveMetres] = Field(default_factory=lambda: _default("step_radii"), min_length=1)
+    step_angles_deg: list[Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)]] = Field(
+        default_factory=lambda: _default("step_angles_deg"), min_length=1
+    )
+    w1: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = _default("w1")
+    fall_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] = _default("fall_margin")
+    inclination_limit_deg: Annotated[float, Field(gt=0, lt=90, allow_inf_nan=False)] = _default(
+        "inclination_limit_deg"
+    )
+    collinear_window: Annotated[int, Field(ge=3, le=50)] = _default("collinear_window")
+    collinear_tolerance: Annotated[float, Field(gt=0, allow_inf_nan=False)] = _default("collinear_tolerance")
+    control_time_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] = _default("control_time_limit")
+    control_period: Annotated[float, Field(gt=0, allow_inf_nan=False)] = _default("control_period")
+    dt: Annotated[float, Field(gt=0, le=0.05, allow_inf_nan=False)] = _default("dt")
+    horizon: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = _default("horizon")
+
+    @model_validator(mode="after")
+    def _time_grid(self):
+        stride = self.control_period / self.dt
+        if abs(stride - round(stride)) > 1e-6 or round(stride) < 1:
+            raise _FieldError(("planner", "control_period"), f"must be a whole multiple of planner.dt = {self.dt} s")
+        return self
+
+    def to_config(self, reach_factor: float = 1.5):
+        """The kernels' PlannerConfig (radians inside)."""
+        from mjxfall.kernels.planner import make_planner_config
+
+        return make_planner_config(**self.model_dump(), reach_factor=reach_factor)
+
+
 class SceneFile(_Strict):
-    """A scene TOML file: ``[scene]`` with ``[[scene.objects]]`` and an optional ``[robot]``."""
+    """A scene TOML file: ``[scene]`` with ``[[scene.objects]]``, optional ``[robot]`` and ``[planner]``."""
 
     scene: Scene
     robot: RobotDims = Field(default_factory=RobotDims)
+    planner: PlannerSettings = Field(default_factory=PlannerSettings)
+
+    def robot_params(self):
+        """The ASIMO-like planner parameters with this file's robot circle and height."""
+        import jax.numpy as jnp
+
+        base = asimo_like_params()
+        return base.replace(
+            leg_spread=jnp.float32(2 * self.robot.radius), height=jnp.float32(self.robot.height)
+        )
 
     @model_validator(mode="after")
     def _objects_clear_of_robot(self):

@@ -1,0 +1,412 @@
+"""The fall planner: candidate evaluation and the decision procedure (DESIGN 3.5-3.6).
+
+At the control trigger, for one robot state and one scene, predict where the
+robot falls under every candidate strategy (pendulum fall on each
+candidate's sequence of support polygons), score each direction against the
+safe fall regions, and choose as the paper's Figure 4 does.
+
+Candidates are laid out in a fixed order, which is also the tie order:
+``[NA, LL, LR, steps of the left foot (R x A), steps of the right foot (R x A)]``.
+The candidate axis is evaluated with ``jax.vmap`` inside the planner: it is
+part of one scenario, and the function still batches with ``vmap`` outside.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mjxfall import _struct
+from mjxfall.kernels.angles import safe_atan2, wrap_angle
+from mjxfall.kernels.geometry import SafeRegions, safe_fall_regions
+from mjxfall.kernels.pendulum import predict_fall
+from mjxfall.kernels.robot_params import LEFT, RIGHT, RobotParams
+from mjxfall.kernels.scoring import nearest_safe_bisector, score_directions
+from mjxfall.kernels.strategies import Strategy, allowable_step, step_targets, step_time
+from mjxfall.kernels.support import support_polygon
+
+
+@_struct.dataclass
+class PlannerConfig:
+    """Planner parameters. Sizes and the time grid are static; values are traced.
+
+    Attributes:
+      step_radii: (R,) step distances from the stance sole centre, m.
+      step_angles: (A,) step directions from the stance sole's forward axis
+        towards the swing foot's side, rad (mirrored for the right foot, so
+        the grid of each foot is the mirror image of the other's).
+      w1: weight of the region-width score term, in [0, 1).
+      reach_factor: objects within this many robot heights count.
+      fall_margin: capture point distance outside the polygon that triggers
+        the fall, m.
+      inclination_limit: trunk tilt that triggers the fall, rad.
+      collinear_tolerance: control trigger residual, m.
+      control_time_limit: plan at the latest this long after the fall
+        trigger, s.
+      dt: pendulum time step, s (static).
+      n_steps: pendulum steps per phase; horizon = dt * n_steps (static).
+      control_stride: pendulum steps per control period (static).
+      collinear_window: K, capture points tested for collinearity (static).
+    """
+
+    step_radii: jax.Array
+    step_angles: jax.Array
+    w1: jax.Array
+    reach_factor: jax.Array
+    fall_margin: jax.Array
+    inclination_limit: jax.Array
+    collinear_tolerance: jax.Array
+    control_time_limit: jax.Array
+    dt: float = _struct.static_field(default=0.02)
+    n_steps: int = _struct.static_field(default=75)
+    control_stride: int = _struct.static_field(default=1)
+    collinear_window: int = _struct.static_field(default=5)
+
+    @property
+    def n_candidates(self) -> int:
+        return 3 + 2 * self.step_radii.shape[0] * self.step_angles.shape[0]
+
+
+# Defaults in user units (m, deg, s); the config layer reads them too.
+PLANNER_DEFAULTS = dict(
+    step_radii=(0.25, 0.40, 0.55),
+    step_angles_deg=(10.0, 40.0, 70.0, 100.0, 130.0, 160.0),
+    w1=0.5,
+    reach_factor=1.5,
+    fall_margin=0.0,
+    inclination_limit_deg=20.0,
+    collinear_tolerance=0.005,
+    control_time_limit=0.2,
+    dt=0.02,
+    horizon=1.5,
+    control_period=0.02,
+    collinear_window=5,
+)
+
+
+def make_planner_config(**values) -> PlannerConfig:
+    """A PlannerConfig from user units (see ``PLANNER_DEFAULTS``); missing keys take the defaults."""
+    unknown = set(values) - set(PLANNER_DEFAULTS)
+    if unknown:
+        raise TypeError(f"unknown planner settings: {sorted(unknown)}")
+    v = {**PLANNER_DEFAULTS, **values}
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    return PlannerConfig(
+        step_radii=f32(v["step_radii"]),
+        step_angles=f32(jnp.deg2rad(jnp.asarray(v["step_angles_deg"], jnp.float32))),
+        w1=f32(v["w1"]),
+        reach_factor=f32(v["reach_factor"]),
+        fall_margin=f32(v["fall_margin"]),
+        inclination_limit=f32(jnp.deg2rad(v["inclination_limit_deg"])),
+        collinear_tolerance=f32(v["collinear_tolerance"]),
+        control_time_limit=f32(v["control_time_limit"]),
+        dt=float(v["dt"]),
+        n_steps=int(round(v["horizon"] / v["dt"])),
+        control_stride=max(1, int(round(v["control_period"] / v["dt"]))),
+        collinear_window=int(v["collinear_window"]),
+    )
+
+
+def default_planner_config() -> PlannerConfig:
+    """Defaults: 3 radii x 6 angles per foot (39 candidates), 20 ms RK4 steps over 1.5 s.
+
+    At 20 ms the fall directions stay within 1 degree (99th percentile) and the
+    touchdown times within 0.5 ms (95th) of a 2.5 ms integration.
+    """
+    return make_planner_config()
+
+
+@_struct.dataclass
+class RobotState:
+    """The robot at the control trigger, in the ground frame (z up).
+
+    Attributes:
+      com_pos: (3,) m. com_vel: (3,) m/s.
+      sole_centers: (2, 2) [left, right] sole centres, m. sole_yaws: (2,) rad.
+      in_contact: (2,) bool, which soles are on the ground.
+    """
+
+    com_pos: jax.Array
+    com_vel: jax.Array
+    sole_centers: jax.Array
+    sole_yaws: jax.Array
+    in_contact: jax.Array
+
+
+@_struct.dataclass
+class Candidates:
+    """Every candidate's prediction, C = 3 + 2 R A rows in the fixed order.
+
+    Attributes:
+      strategy: (C,) int32 ``Strategy`` values.
+      target: (C, 2) step target (sole centre), m; NaN for NA and lifts.
+      valid: (C,) bool: possible here (feet in contact, allowable, complete).
+      complete: (C,) bool: the lift or step finishes before touchdown.
+      direction: (C,) predicted fall direction, rad in [-pi, pi).
+      time: (C,) predicted time to touchdown from the control trigger, s.
+      falls: (C,) bool: the pendulum reaches touchdown height.
+      switch_time: (C,) when the polygon changes (lift or landing), s; 0 for NA.
+      score: (C,) fall score; +inf where invalid.
+    """
+
+    strategy: jax.Array
+    target: jax.Array
+    valid: jax.Array
+    complete: jax.Array
+    direction: jax.Array
+    time: jax.Array
+    falls: jax.Array
+    switch_time: jax.Array
+    score: jax.Array
+
+
+@_struct.dataclass
+class Plan:
+    """The planner's decision for one push (DESIGN 3.6).
+
+    Attributes:
+      strategy: int32 ``Strategy``. chosen: int32 index into the candidates.
+      step_target: (2,) m, NaN unless a step is chosen.
+      predicted_direction: rad. predicted_time: s. predicted_score: scalar.
+      desired_direction: direction that inertia shaping steers towards, rad:
+        the bisector of the safe region nearest the chosen prediction when
+        the chosen candidate is unsafe, else the prediction itself.
+      partial_shaping: bool, the chosen candidate is unsafe (score > 1)
+        but a safe region exists.
+      steady: bool, the fall was steady at the control trigger.
+      unavoidable: bool, no safe fall region exists.
+      regions: the SafeRegions about the CoM ground projection.
+      candidates: every candidate's prediction.
+    """
+
+    strategy: jax.Array
+    chosen: jax.Array
+    step_target: jax.Array
+    predicted_direction: jax.Array
+    predicted_time: jax.Array
+    predicted_score: jax.Array
+    desired_direction: jax.Array
+    partial_shaping: jax.Array
+    steady: jax.Array
+    unavoidable: jax.Array
+    regions: SafeRegions
+    candidates: Candidates
+
+
+def state_at(path_pos, path_vel, time, dt):
+    """Linear interpolation of a recorded pendulum path at ``time``.
+
+    Args:
+      path_pos, path_vel: (T + 1, 3) samples at 0, dt, ..., T dt.
+      time: s (clipped to the recorded span). dt: s.
+
+    Returns:
+      (pos (3,), vel (3,)).
+    """
+    last = path_pos.shape[0] - 1
+    x = jnp.clip(time / dt, 0.0, last)
+    i0 = jnp.clip(jnp.floor(x).astype(jnp.int32), 0, max(last - 1, 0))
+    frac = (x - i0)[None]
+    pos = (1 - frac) * path_pos[i0] + frac * path_pos[jnp.minimum(i0 + 1, last)]
+    vel = (1 - frac) * path_vel[i0] + frac * path_vel[jnp.minimum(i0 + 1, last)]
+    return pos, vel
+
+
+def _fall(pos, vel, centers, yaws, contact, robot: RobotParams, config: PlannerConfig):
+    polygon, mask = support_polygon(centers, yaws, robot.sole_half_extents, contact)
+    return predict_fall(pos, vel, polygon, mask, robot.touchdown_height, dt=config.dt, n_steps=config.n_steps)
+
+
+def _direction(start, end):
+    delta = end[:2] - start[:2]
+    return wrap_angle(safe_atan2(delta[1], delta[0]))
+
+
+def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerConfig) -> Candidates:
+    """Predict the fall of every candidate strategy (scores left at +inf).
+
+    Args:
+      state: the robot at the control trigger.
+      robot: robot parameters. config: planner parameters.
+
+    Returns:
+      Candidates with ``score`` unset (+inf); ``plan_fall`` fills it.
+    """
+    c0, v0 = state.com_pos, state.com_vel
+    centers, yaws, contact = state.sole_centers, state.sole_yaws, state.in_contact
+    dtype = c0.dtype
+    both_down = contact[LEFT] & contact[RIGHT]
+
+    # No action: tip about the current polygon; this path also gives the
+    # state at the end of a lift, which starts on the same polygon.
+    na = _fall(c0, v0, centers, yaws, contact, robot, config)
+    lift_pos, lift_vel = state_at(na.path_pos, na.path_vel, robot.lift_time, config.dt)
+    lift_complete = ~(na.falls & (na.time <= robot.lift_time))
+
+    def lift(lifted):
+        stays = contact & (jnp.arange(2) != lifted)
+        after = _fall(lift_pos, lift_vel, centers, yaws, stays, robot, config)
+        return after
+
+    lifts = jax.vmap(lift)(jnp.array([LEFT, RIGHT]))
+
+    # Steps: while the swing foot travels, the robot tips about the stance
+    # sole alone; at landing the polygon becomes the hull of both soles.
+    def steps(swing):
+        stance = 1 - swing
+        stance_only = jnp.arange(2) == stance
+        tipping = _fall(c0, v0, centers, yaws, stance_only, robot, config)
+        side = jnp.where(swing == LEFT, 1.0, -1.0).astype(dtype)
+        targets = step_targets(centers[stance], yaws[stance], config.step_radii, side * config.step_angles)
+
+        def one(target):
+            # d(p_R - p_L): the right foot moving adds, the left foot moving subtracts.
+            displacement = side * -(target - centers[swing])
+            duration = step_time(
+                displacement, robot.foot_jacobian, robot.leg_velocity_limits, robot.lift_time, robot.landing_time
+            )
+            complete = ~(tipping.falls & (tipping.time <= duration)) & (duration < config.dt * config.n_steps)
+            allowed = allowable_step(target, centers[stance], yaws[stance], swing, robot.leg_spread, robot.min_foot_gap)
+            land_pos, land_vel = state_at(tipping.path_pos, tipping.path_vel, duration, config.dt)
+            landed_centers = centers.at[swing].set(target)
+            after = _fall(land_pos, land_vel, landed_centers, yaws, jnp.ones(2, bool), robot, config)
+            valid = contact[stance] & allowed & complete
+            return target, duration, complete, valid, after
+
+        return jax.vmap(one)(targets)
+
+    step_results = jax.vmap(steps)(jnp.array([LEFT, RIGHT]))
+    targets, durations, step_complete, step_valid, step_after = step_results
+    n_step = 2 * targets.shape[1]
+
+    nan2 = jnp.full((3, 2), jnp.nan, dtype)
+    strategy = jnp.concatenate(
+        [
+            jnp.array([Strategy.NO_ACTION, Strategy.LIFT_LEFT, Strategy.LIFT_RIGHT], jnp.int32),
+            jnp.repeat(jnp.array([Strategy.STEP_LEFT, Strategy.STEP_RIGHT], jnp.int32), n_step // 2),
+        ]
+    )
+    final = jnp.concatenate([na.final_pos[None], lifts.final_pos, step_after.final_pos.reshape(n_step, 3)])
+    falls = jnp.concatenate([na.falls[None], lifts.falls, step_after.falls.reshape(n_step)])
+    switch = jnp.concatenate(
+        [jnp.zeros(1, dtype), jnp.full(2, robot.lift_time, dtype), durations.reshape(n_step).astype(dtype)]
+    )
+    time = jnp.concatenate([na.time[None], robot.lift_time + lifts.time, switch[3:] + step_after.time.reshape(n_step)])
+    complete = jnp.concatenate([jnp.ones(1, bool), jnp.full(2, lift_complete), step_complete.reshape(n_step)])
+    valid = jnp.concatenate([jnp.ones(1, bool), jnp.full(2, lift_complete & both_down), step_valid.reshape(n_step)])
+    direction = jax.vmap(lambda end: _direction(c0, end))(final)
+    return Candidates(
+        strategy=strategy,
+        target=jnp.concatenate([nan2, targets.reshape(n_step, 2)]),
+        valid=valid,
+        complete=complete,
+        direction=direction,
+        time=time,
+        falls=falls,
+        switch_time=switch,
+        score=jnp.full(direction.shape, jnp.inf, dtype),
+    )
+
+
+def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: PlannerConfig) -> Plan:
+    """Choose a strategy at the control trigger (DESIGN 3.6).
+
+    1. No safe fall region: No Action, flagged unavoidable.
+    2. A steady fall: if No Action is safe (score <= 1), do nothing; else if
+       the better lift is safe, lift that leg. Doing less is preferred to a
+       lower score: an action that is not needed only adds execution error.
+    3. Otherwise take the lowest score over all valid candidates, steps
+       included.
+    4. If that is unsafe, set partial inertia shaping towards the bisector of
+       the safe region nearest its predicted direction.
+
+    A candidate under which the pendulum never reaches touchdown height (the
+    step or lift catches the fall) scores 0: not falling is the safest fall.
+
+    Args:
+      state: the robot at the control trigger (ground frame).
+      objects: (N, 3) ``[x, y, r]`` rows in the ground frame, m; r <= 0 rows
+        are padding. They are re-centred on the CoM ground projection here.
+      steady: bool, from the control trigger.
+      robot, config: parameters.
+
+    Returns:
+      Plan.
+    """
+    objects = jnp.asarray(objects, state.com_pos.dtype)
+    relative = objects.at[:, :2].add(-state.com_pos[:2])
+    regions = safe_fall_regions(relative, robot.robot_radius, robot.height, config.reach_factor)
+    cands = evaluate_candidates(state, robot, config)
+    raw = score_directions(cands.direction, regions, config.w1)
+    score = jnp.where(cands.falls, raw, jnp.where(jnp.isfinite(raw), 0.0, raw))
+    score = jnp.where(cands.valid, score, jnp.inf)
+    cands = cands.replace(score=score)
+
+    unavoidable = ~jnp.any(regions.valid)
+    lifts = jnp.where((jnp.arange(score.shape[0]) >= 1) & (jnp.arange(score.shape[0]) < 3), score, jnp.inf)
+    best_lift = jnp.argmin(lifts)
+    best_any = jnp.argmin(score)
+    chosen = jnp.where(
+        steady & (score[0] <= 1.0), 0, jnp.where(steady & (lifts[best_lift] <= 1.0), best_lift, best_any)
+    )
+    chosen = jnp.where(unavoidable, 0, chosen).astype(jnp.int32)
+
+    predicted = cands.direction[chosen]
+    chosen_score = score[chosen]
+    partial = (chosen_score > 1.0) & ~unavoidable
+    desired = jnp.where(partial, nearest_safe_bisector(predicted, regions), predicted)
+    strategy = cands.strategy[chosen]
+    is_step = strategy >= Strategy.STEP_LEFT
+    return Plan(
+        strategy=strategy,
+        chosen=chosen,
+        step_target=jnp.where(is_step, cands.target[chosen], jnp.nan),
+        predicted_direction=predicted,
+        predicted_time=cands.time[chosen],
+        predicted_score=chosen_score,
+        desired_direction=desired,
+        partial_shaping=partial,
+        steady=jnp.asarray(steady, bool),
+        unavoidable=unavoidable,
+        regions=regions,
+        candidates=cands,
+    )
+
+
+def candidate_path(state: RobotState, strategy, target, switch_time, robot: RobotParams, config: PlannerConfig):
+    """The predicted CoM path of one candidate, for pictures.
+
+    Args:
+      state: the robot at the control trigger.
+      strategy: int ``Strategy``. target: (2,) step target (ignored unless a
+        step). switch_time: when the polygon changes, s.
+      robot, config: parameters.
+
+    Returns:
+      (2 * (n_steps + 1), 3) CoM positions, m: the first phase (up to the
+      lift or landing), then the second; samples after touchdown repeat.
+    """
+    centers, yaws, contact = state.sole_centers, state.sole_yaws, state.in_contact
+    index = jnp.arange(2)
+    lift_left, lift_right = strategy == Strategy.LIFT_LEFT, strategy == Strategy.LIFT_RIGHT
+    step_left, step_right = strategy == Strategy.STEP_LEFT, strategy == Strategy.STEP_RIGHT
+    # Phase 1: the current polygon (NA, lifts) or the stance sole alone (steps).
+    first = jnp.where(step_left, index == RIGHT, jnp.where(step_right, index == LEFT, contact))
+    # Phase 2: the other sole only after a lift; both soles after a step.
+    second = jnp.where(
+        lift_left, contact & (index == RIGHT), jnp.where(lift_right, contact & (index == LEFT), jnp.ones(2, bool))
+    )
+    second = jnp.where(strategy == Strategy.NO_ACTION, contact, second)
+    swing = jnp.where(step_left, LEFT, RIGHT)
+    landed = jnp.where(step_left | step_right, centers.at[swing].set(target), centers)
+    first_polygon, first_mask = support_polygon(centers, yaws, robot.sole_half_extents, first)
+    phase1 = predict_fall(
+        state.com_pos, state.com_vel, first_polygon, first_mask, robot.touchdown_height,
+        dt=config.dt, n_steps=config.n_steps, max_time=switch_time,
+    )
+    second_polygon, second_mask = support_polygon(landed, yaws, robot.sole_half_extents, second)
+    phase2 = predict_fall(
+        phase1.final_pos, phase1.final_vel, second_polygon, second_mask, robot.touchdown_height,
+        dt=config.dt, n_steps=config.n_steps,
+    )
+    return jnp.concatenate([phase1.path_pos, phase2.path_pos])

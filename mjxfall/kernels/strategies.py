@@ -1,0 +1,119 @@
+"""Candidate strategies (DESIGN 3.5): no action, lift a leg, take a step.
+
+A strategy changes the support polygon the falling robot tips about. This
+module builds the candidate set's geometry: which feet stay down, where a
+step may land (the allowable stepping region), and how long a step takes.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import jax.numpy as jnp
+
+from mjxfall.kernels.robot_params import LEFT, RIGHT
+
+
+class Strategy(enum.IntEnum):
+    """What the robot does at the control trigger. Values are stored in results."""
+
+    NO_ACTION = 0
+    LIFT_LEFT = 1
+    LIFT_RIGHT = 2
+    STEP_LEFT = 3  # the left foot swings, the right foot is the stance
+    STEP_RIGHT = 4  # the right foot swings, the left foot is the stance
+
+    @property
+    def label(self) -> str:
+        return _LABELS[self]
+
+
+_LABELS = {
+    Strategy.NO_ACTION: "NA",
+    Strategy.LIFT_LEFT: "LL",
+    Strategy.LIFT_RIGHT: "LR",
+    Strategy.STEP_LEFT: "TS-L",
+    Strategy.STEP_RIGHT: "TS-R",
+}
+
+
+def damped_pinv(matrix, damping):
+    """Damped least-squares pseudo-inverse A^T (A A^T + lambda^2 I)^-1.
+
+    Stays bounded near singular poses (a straight knee), where the plain
+    pseudo-inverse blows up.
+
+    Args:
+      matrix: (m, n). damping: lambda, in the units of the matrix entries.
+
+    Returns:
+      (n, m).
+    """
+    m = matrix.shape[0]
+    gram = matrix @ matrix.T + (damping**2) * jnp.eye(m, dtype=matrix.dtype)
+    return matrix.T @ jnp.linalg.solve(gram, jnp.eye(m, dtype=matrix.dtype))
+
+
+def step_targets(stance_center, stance_yaw, radii, angles):
+    """A polar grid of swing-foot targets around the stance foot.
+
+    Args:
+      stance_center: (2,) stance sole centre, m.
+      stance_yaw: stance sole yaw, rad.
+      radii: (R,) distances from the stance sole centre, m.
+      angles: (A,) directions relative to the stance sole's x axis, rad.
+
+    Returns:
+      (R * A, 2) targets in the ground frame, m (radius-major order).
+    """
+    r = jnp.repeat(radii, angles.shape[0])
+    a = jnp.tile(angles, radii.shape[0]) + stance_yaw
+    return stance_center + jnp.stack([r * jnp.cos(a), r * jnp.sin(a)], axis=-1)
+
+
+def step_time(displacement, foot_jacobian, velocity_limits, lift_time, landing_time, damping=1e-2):
+    """Time to move the swing foot by ``displacement``, lift and landing included.
+
+    The joint motion is the minimum-norm solution of the foot-to-foot
+    Jacobian, dtheta = J_RL# dp; the slowest joint at its speed limit sets the
+    move time: max_i |dtheta_i| / thetadot_max_i.
+
+    Args:
+      displacement: (3,) or (2,) change of the right-minus-left sole offset, m.
+      foot_jacobian: (3, n) J_RL, m/rad. velocity_limits: (n,) rad/s.
+      lift_time, landing_time: s.
+      damping: pseudo-inverse damping, m.
+
+    Returns:
+      scalar, s.
+    """
+    dp = jnp.zeros(3, foot_jacobian.dtype).at[: displacement.shape[0]].set(displacement)
+    dtheta = damped_pinv(foot_jacobian, damping) @ dp
+    return lift_time + landing_time + jnp.max(jnp.abs(dtheta) / velocity_limits)
+
+
+def allowable_step(target, stance_center, stance_yaw, swing, leg_spread, min_foot_gap):
+    """Whether a target lies in the kinematically allowable stepping region.
+
+    Reachable: the sole centres at most ``leg_spread`` apart. No crossing:
+    in the stance sole's frame the swing foot keeps to its own side by at
+    least ``min_foot_gap`` (a left swing foot to the left, a right one to
+    the right).
+
+    Args:
+      target: (2,) swing sole centre after the step, m.
+      stance_center: (2,) m. stance_yaw: rad.
+      swing: LEFT or RIGHT, the swinging foot (int; may be traced).
+      leg_spread, min_foot_gap: m.
+
+    Returns:
+      bool scalar.
+    """
+    offset = target - stance_center
+    lateral = -jnp.sin(stance_yaw) * offset[0] + jnp.cos(stance_yaw) * offset[1]
+    side = jnp.where(swing == LEFT, 1.0, -1.0)
+    reachable = jnp.sum(offset * offset) <= leg_spread**2
+    return reachable & (side * lateral >= min_foot_gap)
+
+
+__all__ = ["LEFT", "RIGHT", "Strategy", "allowable_step", "damped_pinv", "step_targets", "step_time"]

@@ -1,0 +1,96 @@
+"""Fall and control triggers (DESIGN 3.4).
+
+The fall trigger ends the pre-fall controller (balance, or a gait): from then
+on the joints are locked and the robot tips as a rigid body. The control
+trigger waits until the tipping is steady (the capture point moves along a
+line) before the planner commits to a strategy, or gives up waiting after a
+time limit.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from mjxfall.kernels.support import polygon_signed_distance
+
+
+def fall_trigger(capture_point, polygon, polygon_mask, margin, trunk_inclination, inclination_limit):
+    """Whether the fall is inevitable enough to stop balancing.
+
+    Args:
+      capture_point: (2,) m.
+      polygon: (M, 2) support polygon, m; polygon_mask: (M,) bool.
+      margin: how far outside the polygon the capture point must be, m.
+      trunk_inclination: trunk tilt from vertical, rad.
+      inclination_limit: tilt past which the robot counts as falling, rad.
+
+    Returns:
+      bool scalar.
+    """
+    outside = polygon_signed_distance(capture_point, polygon, polygon_mask) > margin
+    return outside | (trunk_inclination > inclination_limit)
+
+
+def collinearity_residual(points):
+    """Largest perpendicular distance of points from their total-least-squares line.
+
+    The line passes through the centroid along the principal axis of the
+    points' scatter matrix; its 2x2 eigenproblem has a closed form.
+
+    Args:
+      points: (..., K, 2) m.
+
+    Returns:
+      (...,) m; 0 for K <= 2 or coincident points.
+    """
+    centred = points - jnp.mean(points, axis=-2, keepdims=True)
+    sxx = jnp.sum(centred[..., 0] ** 2, axis=-1)
+    syy = jnp.sum(centred[..., 1] ** 2, axis=-1)
+    sxy = jnp.sum(centred[..., 0] * centred[..., 1], axis=-1)
+    # Principal axis angle of the scatter: tan(2 phi) = 2 sxy / (sxx - syy).
+    phi = 0.5 * jnp.arctan2(2.0 * sxy, jnp.where((sxx == syy) & (sxy == 0), 1.0, sxx - syy))
+    normal = jnp.stack([-jnp.sin(phi), jnp.cos(phi)], axis=-1)
+    return jnp.max(jnp.abs(jnp.sum(centred * normal[..., None, :], axis=-1)), axis=-1)
+
+
+def control_trigger(recent_capture_points, time_since_fall_trigger, tolerance, time_limit):
+    """Whether to plan now, and whether the fall is steady.
+
+    Args:
+      recent_capture_points: (K, 2) the last K capture points sampled at the
+        control rate, oldest first, m.
+      time_since_fall_trigger: s.
+      tolerance: collinearity tolerance (largest residual), m.
+      time_limit: plan at the latest this long after the fall trigger, s.
+
+    Returns:
+      (triggered, steady) bool scalars.
+    """
+    steady = collinearity_residual(recent_capture_points) < tolerance
+    return steady | (time_since_fall_trigger >= time_limit), steady
+
+
+def first_control_trigger(capture_points, sample_times, tolerance, time_limit, window):
+    """First control-trigger sample along a capture point trajectory.
+
+    Args:
+      capture_points: (T, 2) capture points at the control rate from the fall
+        trigger on, m.
+      sample_times: (T,) their times since the fall trigger, s.
+      tolerance, time_limit: as for ``control_trigger``.
+      window: K, the number of recent capture points tested (static int).
+
+    Returns:
+      (index int32, steady bool): the first sample at which K samples are
+      collinear or the time limit is reached (the last sample if neither).
+    """
+    count = capture_points.shape[0]
+    starts = jnp.arange(count - window + 1)
+    windows = capture_points[starts[:, None] + jnp.arange(window)[None, :]]
+    residual = collinearity_residual(windows)
+    end_index = starts + window - 1
+    steady_at = jnp.zeros(count, bool).at[end_index].set(residual < tolerance)
+    fire = steady_at | (sample_times >= time_limit)
+    fire = fire.at[-1].set(True)
+    index = jnp.argmax(fire).astype(jnp.int32)
+    return index, steady_at[index]

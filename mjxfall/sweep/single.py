@@ -1,0 +1,96 @@
+"""One push, planned and explained: what ``mjxfall plan`` prints and draws."""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjxfall.kernels.planner import candidate_path
+from mjxfall.kernels.push import Push, plan_push
+from mjxfall.kernels.strategies import Strategy
+from mjxfall.sweep.config import SceneFile
+
+LABELS = [s.label for s in Strategy]
+
+
+def _finite_or_none(x: float):
+    return float(x) if math.isfinite(float(x)) else None
+
+
+def plan_one(spec: SceneFile, direction_deg: float, force_n: float, duration_s: float, height_m: Optional[float]):
+    """Plan one push on a scene file's robot and objects.
+
+    Returns:
+      (report dict ready for JSON, matplotlib Figure).
+    """
+    robot = spec.robot_params()
+    config = spec.planner.to_config(spec.scene.reach_factor)
+    objects = jnp.asarray(spec.scene.object_array())
+    height = float(robot.com_height) if height_m is None else height_m
+    push = Push(
+        direction=jnp.float32(np.deg2rad(direction_deg)),
+        force=jnp.float32(force_n),
+        duration=jnp.float32(duration_s),
+        height=jnp.float32(height),
+    )
+    result = jax.jit(plan_push)(push, objects, robot, config)
+    plan, trig = result.plan, result.trigger
+    path = jax.jit(candidate_path)(
+        trig.state, plan.strategy, jnp.nan_to_num(plan.step_target), plan.candidates.switch_time[plan.chosen], robot, config
+    )
+    host = jax.tree.map(np.asarray, result)
+    cands = host.plan.candidates
+    falls = bool(host.trigger.falls)
+    report = {
+        "scene": spec.scene.name,
+        "push": {"direction_deg": direction_deg, "force_n": force_n, "duration_s": duration_s, "height_m": height},
+        "fall_triggered": falls,
+        "control_trigger_time_s": float(host.trigger.control_time) if falls else None,
+        "steady": bool(host.trigger.steady),
+        "n_safe_regions": int(host.plan.regions.valid.sum()),
+        "safe_regions_deg": [
+            {"start": float(np.degrees(s)), "width": float(np.degrees(w))}
+            for s, w, v in zip(host.plan.regions.start, host.plan.regions.width, host.plan.regions.valid)
+            if v
+        ],
+        "plan": {
+            "strategy": LABELS[int(host.plan.strategy)],
+            "chosen_candidate": int(host.plan.chosen),
+            "step_target_m": [float(v) for v in host.plan.step_target] if np.all(np.isfinite(host.plan.step_target)) else None,
+            "predicted_direction_deg": float(np.degrees(host.plan.predicted_direction)),
+            "predicted_touchdown_s": float(host.trigger.control_time + host.plan.predicted_time),
+            "predicted_score": _finite_or_none(host.plan.predicted_score),
+            "desired_direction_deg": float(np.degrees(host.plan.desired_direction)),
+            "catches_fall": not bool(cands.falls[int(host.plan.chosen)]),
+            "partial_shaping": bool(host.plan.partial_shaping),
+            "unavoidable": bool(host.plan.unavoidable),
+        },
+        "candidates": [
+            {
+                "index": k,
+                "strategy": LABELS[int(cands.strategy[k])],
+                "target_m": [float(v) for v in cands.target[k]] if np.all(np.isfinite(cands.target[k])) else None,
+                "valid": bool(cands.valid[k]),
+                "complete": bool(cands.complete[k]),
+                "falls": bool(cands.falls[k]),
+                "direction_deg": float(np.degrees(cands.direction[k])),
+                "score": _finite_or_none(cands.score[k]),
+                "time_s": float(cands.time[k]),
+            }
+            for k in range(len(cands.strategy))
+        ],
+    }
+    from mjxfall.report import plots
+
+    outcome = f"{LABELS[int(host.plan.strategy)]}" if falls else "no fall"
+    title = f"{force_n:.0f} N towards {direction_deg:.0f} deg on '{spec.scene.name}': {outcome}"
+    fig = plots.plan_figure(
+        spec.scene.object_array(), [o.name for o in spec.scene.objects], float(robot.robot_radius),
+        float(config.reach_factor * robot.height), host.plan, host.trigger.state, np.asarray(path),
+        np.asarray(robot.sole_half_extents), title, LABELS, w1=float(config.w1),
+    )
+    return report, fig
