@@ -15,6 +15,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(VENV)/bin/mjxfall scene sweeps/figure1_scene.toml --out out/figure1_scene.png
+	$(VENV)/bin/mjxfall plan --scene sweeps/figure1_scene.toml --direction 0 --force 450 --out out/plan_forward_450N.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -6,6 +6,7 @@ import re
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 
@@ -69,6 +70,23 @@ def test_console_script_exit_code():
     )
     assert proc.returncode == 2
     assert proc.stderr.strip() == "error: missing.toml: no such file"
+
+
+def test_readme_planner_example_runs_and_is_right():
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+    example = next(b for b in blocks if "plan_push" in b)
+    namespace: dict = {}
+    exec(compile(example, "README.md", "exec"), namespace)
+    plans = namespace["plans"]
+    assert plans.plan.strategy.shape == (12,)
+    import mjxfall
+
+    # Row 0 is the 450 N forward push that `make demo` draws: the same plan, one push at a time.
+    single = mjxfall.plan_push(
+        jax.tree.map(lambda a: a[0], namespace["pushes"]), namespace["objects"], namespace["robot"], namespace["config"]
+    )
+    assert int(single.plan.chosen) == int(plans.plan.chosen[0])
+    assert bool(np.all(np.asarray(plans.trigger.falls)))
 
 
 def test_readme_kernel_example_runs_and_is_right():

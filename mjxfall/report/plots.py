@@ -116,7 +116,8 @@ def draw_plan(ax, plan, state, path, sole_half_extents, view_radius, *, labels):
                 marker="o", ms=6, mfc="none", mec="#1f5fbf", mew=1.2
             )
             ax.plot(*cands.target[k], ls="none", zorder=4, **style)
-    ax.plot([], [], ls="none", marker="o", ms=6, mfc="none", mec="#1f5fbf", mew=1.2, label="step that catches the fall")
+    if np.any(cands.valid & ~cands.falls & np.all(np.isfinite(cands.target), axis=-1)):
+        ax.plot([], [], ls="none", marker="o", ms=6, mfc="none", mec="#1f5fbf", mew=1.2, label="step that catches the fall")
     for foot in range(2):
         corners = _rectangle(state.sole_centers[foot], state.sole_yaws[foot], sole_half_extents[foot])
         ax.add_patch(patches.Polygon(corners, closed=True, fill=True, color="0.35", alpha=0.6, zorder=4))
