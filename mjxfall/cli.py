@@ -101,6 +101,10 @@ def plan(
     height: Annotated[Optional[float], typer.Option(help="Height of the push above the ground, m (default: CoM height).")] = None,
     out: Annotated[pathlib.Path, typer.Option("--out", "-o", help="PNG to write.")] = pathlib.Path("out/plan.png"),
     as_json: Annotated[bool, typer.Option("--json", help="Print the plan as JSON.")] = False,
+    model: Annotated[
+        Optional[pathlib.Path],
+        typer.Option(help="Robot spec TOML (e.g. models/asimo_like.toml): take the planner's robot figures from its MJCF."),
+    ] = None,
 ) -> None:
     """Plan the fall of one push and draw it (the paper's Figure 1 view)."""
     import math
@@ -116,10 +120,18 @@ def plan(
     if out.suffix.lower() != ".png":
         raise UserError(f"--out: must end in .png (got {out})")
     spec = load_scene_or_fail(scene_file)
+    robot = None
+    if model is not None:
+        from mjxfall.robot import RobotSpecError, load_robot
+
+        try:
+            robot = load_robot(None, model).planner_params()
+        except RobotSpecError as exc:
+            raise UserError(str(exc)) from None
 
     from mjxfall.sweep.single import plan_one
 
-    report, fig = plan_one(spec, direction, force, duration, height)
+    report, fig = plan_one(spec, direction, force, duration, height, robot=robot)
     from mjxfall.report import plots
 
     plots.save_figure(fig, out)

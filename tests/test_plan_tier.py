@@ -88,6 +88,7 @@ def test_plan_command_json_and_picture(tmp_path, capsys):
         (["--direction", "left"], "--direction"),
         (["--duration", "0"], "--duration"),
         (["--force", "nan"], "--force"),
+        (["--model", "nowhere.toml"], "nowhere.toml: no such spec file"),
     ],
 )
 def test_plan_command_bad_arguments(tmp_path, capsys, args, message):

@@ -338,3 +338,15 @@ def test_no_nan_over_a_random_grid_of_10k_pushes():
         assert np.all(np.isfinite(out.plan.desired_direction)) and np.all(np.isfinite(out.trigger.state.com_pos))
         assert np.all(np.isfinite(c.score[:, 0]) | out.plan.unavoidable)
 
+
+
+def test_jit_equals_no_jit_on_a_small_candidate_grid(mild):
+    trig, _ = mild
+    small = CONFIG.replace(step_radii=jnp.array([0.4]), step_angles=jnp.deg2rad(jnp.array([40.0, 100.0])))
+    objects = objects_at(np.asarray(trig.state.com_pos[:2]), [(0.0, 1.2, 0.2), (50.0, 1.4, 0.3)])
+    eager = host(plan_fall(trig.state, objects, trig.steady, ROBOT, small))
+    jitted = host(jax.jit(lambda s, o: plan_fall(s, o, True, ROBOT, small))(trig.state, objects))
+    assert eager.candidates.score.shape == (7,)
+    np.testing.assert_allclose(eager.candidates.direction, jitted.candidates.direction, atol=1e-5)
+    np.testing.assert_allclose(eager.candidates.score, jitted.candidates.score, rtol=1e-5, atol=1e-5)
+    assert int(eager.chosen) == int(jitted.chosen)

@@ -21,13 +21,22 @@ def _finite_or_none(x: float):
     return float(x) if math.isfinite(float(x)) else None
 
 
-def plan_one(spec: SceneFile, direction_deg: float, force_n: float, duration_s: float, height_m: Optional[float]):
-    """Plan one push on a scene file's robot and objects.
+def plan_one(
+    spec: SceneFile, direction_deg: float, force_n: float, duration_s: float, height_m: Optional[float], robot=None
+):
+    """Plan one push on a scene file's objects.
+
+    Args:
+      spec: the validated scene file.
+      direction_deg, force_n, duration_s: the push. height_m: its height
+        above the ground (None: the CoM height).
+      robot: RobotParams to use; None for the scene file's (the ASIMO-like
+        defaults with its [robot] circle and height).
 
     Returns:
       (report dict ready for JSON, matplotlib Figure).
     """
-    robot = spec.robot_params()
+    robot = spec.robot_params() if robot is None else robot
     config = spec.planner.to_config(spec.scene.reach_factor)
     objects = jnp.asarray(spec.scene.object_array())
     height = float(robot.com_height) if height_m is None else height_m
