@@ -1,0 +1,621 @@
+"""The MJX validation tier, pass 1: the no-controller baseline (DESIGN 2, 3.4, 3.9).
+
+``pass1`` simulates a batch of pushes on the whole-body robot in MJX, from the
+nominal pose at rest, in one jitted ``lax.scan`` of 5 ms steps vmapped over
+environments:
+
+1. **Push**: a horizontal force (``Push.direction`` rad, ``Push.force`` N)
+   on the trunk body through ``xfrc_applied`` during the steps that start
+   before ``duration - dt/2`` (``round(duration / dt)`` steps). ``Push.height``
+   is used: the force acts at the point ``height`` above the floor on the
+   vertical through the trunk body's CoM (``xfrc_applied`` gets the force
+   plus the moment about the trunk CoM of that offset; no yaw moment). A
+   NaN height applies it at the trunk body's CoM.
+2. **Balance** before the fall trigger: the joint PD (``mjxfall.sim.pd``)
+   holding the nominal pose, clipped to the torque limits.
+3. **Fall trigger** (latches once): ``fall_trigger`` on the capture point of
+   the MJX CoM state and the support polygon of the soles in contact
+   (``mjxfall.sim.mjx_state``), or the trunk inclination past
+   ``PlannerConfig.inclination_limit``. From then on the joints are
+   **locked**: the same PD targets the joint angles of the trigger instant,
+   with zero speed targets.
+4. **Motors off** (latches once): zero torques once the trunk inclination
+   exceeds ``RolloutConfig.max_inclination``.
+5. **Control trigger** (latches once): from the fall trigger on, the capture
+   point is sampled every ``control_every`` steps (the planner's control
+   period) into a ring of the last K = ``collinear_window``; when K samples
+   are collinear (``collinearity_residual < collinear_tolerance``) or
+   ``control_time_limit`` has passed since the fall trigger, the full restart
+   state (:class:`Latched`) and the planner's ``RobotState`` are latched.
+6. **Monitor**: object hits and touchdown every step (``mjxfall.sim.outcomes``);
+   an environment is frozen (its state kept, nothing more recorded) from
+   touchdown plus ``touchdown_margin``, at the end of the horizon, or when it
+   diverges: a non-finite ``qpos``/``qvel`` or any speed above ``max_speed``;
+   the last finite state is kept with ``jnp.where``, so nothing downstream
+   sees a NaN.
+
+Each step is split as MuJoCo's ``mj_step1``/``mj_step2``
+(:func:`controlled_step`): position and velocity stages first, so the
+controller and the monitor read the kinematics *of the current state*, then
+actuation, constraint solve and Euler integration with the new ``ctrl``. The
+MuJoCo C twin is ``mj_step1``; controller; ``mj_step2``.
+
+Restart: a :class:`Latched` holds the MJX integration state (``qpos``,
+``qvel``, ``act``, ``qacc_warmstart``, ``time``) *before* the step at which
+the control trigger fired, the controller state after that step's update
+(fall-triggered, locked angles, motors-off flag) and the monitor before it.
+:func:`restart_data` rebuilds an ``mjx.Data`` from it; stepping that data with
+the same control reproduces pass 1 from there (the warm start makes the
+Newton solve the same). :func:`pass2_no_action` does exactly that with the
+joints kept locked (the No Action strategy), reusing pass 1's compiled scan.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Optional
+
+import jax
+import jax.numpy as jnp
+from mujoco import mjx
+
+from mjxfall import _struct
+from mjxfall.kernels.planner import PlannerConfig, RobotState, default_planner_config
+from mjxfall.kernels.push import Push
+from mjxfall.kernels.support import capture_point, support_polygon
+from mjxfall.kernels.triggers import collinearity_residual, fall_trigger
+from mjxfall.sim import mjx_state, outcomes
+from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
+from mjxfall.sim.pd import joint_pd_torques, torques_to_ctrl
+
+
+# --------------------------------------------------------------------------
+# Configuration
+
+
+@_struct.dataclass
+class RolloutConfig:
+    """Settings of the MJX rollout. Step counts are static; values are traced.
+
+    Attributes:
+      planner: the PlannerConfig whose trigger fields are used
+        (``fall_margin``, ``inclination_limit``, ``collinear_tolerance``,
+        ``control_time_limit``, ``collinear_window``; the control period is
+        ``control_stride * dt``).
+      horizon: s; a touchdown later than this is not a fall.
+      touchdown_margin: s simulated (and monitored for hits) after touchdown.
+      max_inclination: trunk inclination past which the motors go off, rad.
+      contact_height_tol, contact_tilt_tol: the geometric sole contact test
+        (m, rad; ``mjxfall.sim.mjx_state``).
+      floor_tol: a non-foot geom this close to the floor (m) is a touchdown.
+      max_speed: any |qvel| entry above this (m/s or rad/s) counts as diverged.
+      n_steps: scan length; covers horizon + touchdown_margin (static).
+      control_every: MJX steps per control-trigger sample (static).
+      record_com: also return the CoM of every step, (T, 3) (static; for
+        tests and pictures, off in sweeps).
+    """
+
+    planner: PlannerConfig
+    horizon: jax.Array
+    touchdown_margin: jax.Array
+    max_inclination: jax.Array
+    contact_height_tol: jax.Array
+    contact_tilt_tol: jax.Array
+    floor_tol: jax.Array
+    max_speed: jax.Array
+    n_steps: int = _struct.static_field(default=500)
+    control_every: int = _struct.static_field(default=4)
+    record_com: bool = _struct.static_field(default=False)
+
+
+def make_rollout_config(
+    timestep: float,
+    *,
+    horizon: float = 2.0,
+    touchdown_margin: float = 0.5,
+    max_inclination_deg: float = 60.0,
+    contact_height_tol: float = mjx_state.CONTACT_HEIGHT_TOL,
+    contact_tilt_deg: float = math.degrees(mjx_state.CONTACT_TILT_TOL),
+    floor_tol: float = outcomes.FLOOR_TOL,
+    max_speed: float = 1.0e3,
+    planner: Optional[PlannerConfig] = None,
+    record_com: bool = False,
+) -> RolloutConfig:
+    """A RolloutConfig in user units (s, deg, m) for a model of the given time step (s)."""
+    planner = default_planner_config() if planner is None else planner
+    period = planner.control_stride * planner.dt
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    return RolloutConfig(
+        planner=planner,
+        horizon=f32(horizon),
+        touchdown_margin=f32(touchdown_margin),
+        max_inclination=f32(math.radians(max_inclination_deg)),
+        contact_height_tol=f32(contact_height_tol),
+        contact_tilt_tol=f32(math.radians(contact_tilt_deg)),
+        floor_tol=f32(floor_tol),
+        max_speed=f32(max_speed),
+        n_steps=int(math.ceil((horizon + touchdown_margin) / timestep - 1e-6)),
+        control_every=max(1, int(round(period / timestep))),
+        record_com=bool(record_com),
+    )
+
+
+# --------------------------------------------------------------------------
+# State carried through the scan
+
+
+@_struct.dataclass
+class ControllerState:
+    """The fall controller's latched flags and memory (one environment).
+
+    Attributes:
+      fall_triggered: bool. fall_time: s (NaN before).
+      steps_since_fall: int32 steps since the fall trigger (0 before).
+      q_lock: (n,) locked joint angles, rad (the nominal ones before).
+      motors_off: bool.
+      ring: (K, 2) the last K capture points sampled, oldest first, m.
+      n_samples: int32 samples taken.
+      control_triggered: bool. control_time: s (NaN before).
+      steady: bool, the control trigger fired on collinear samples.
+    """
+
+    fall_triggered: jax.Array
+    fall_time: jax.Array
+    steps_since_fall: jax.Array
+    q_lock: jax.Array
+    motors_off: jax.Array
+    ring: jax.Array
+    n_samples: jax.Array
+    control_triggered: jax.Array
+    control_time: jax.Array
+    steady: jax.Array
+
+
+@_struct.dataclass
+class Latched:
+    """Everything needed to restart the simulation at the control trigger exactly.
+
+    Attributes:
+      qpos (nq,), qvel (nv,), act (na,), qacc_warmstart (nv,), time (s): the
+        MJX integration state before the step at which the trigger fired.
+      controller: the ControllerState after that step's update (its
+        ``q_lock`` are the locked joint angles, ``motors_off`` the flag).
+      monitor: the outcome Monitor before that step (hits so far).
+    """
+
+    qpos: jax.Array
+    qvel: jax.Array
+    act: jax.Array
+    qacc_warmstart: jax.Array
+    time: jax.Array
+    controller: ControllerState
+    monitor: Monitor
+
+
+@_struct.dataclass
+class _Carry:
+    dx: mjx.Data
+    ctl: ControllerState
+    mon: Monitor
+    latched: Latched
+    robot_state: RobotState
+    com_at_control: jax.Array
+    done: jax.Array
+
+
+@_struct.dataclass
+class Pass1Result:
+    """Pass 1 (the baseline) of a batch; every field has a leading batch axis B.
+
+    Attributes:
+      fall_triggered: bool. fall_time: s (NaN without).
+      control_triggered: bool. control_time: s (NaN without).
+      steady: bool, the control trigger fired on collinear capture points.
+      latched: the restart state at the control trigger (the initial state
+        where it never fired).
+      planner_state: the planner's RobotState at the control trigger.
+      com_at_control: (B, 3) world CoM at the control trigger, m.
+      outcome: the baseline (No Action) Outcome.
+      final_qpos: (B, nq), final_time: (B,) s, the state the run ended in.
+      com_path: (B, T, 3) world CoM before every step when
+        ``config.record_com``, else None.
+    """
+
+    fall_triggered: jax.Array
+    fall_time: jax.Array
+    control_triggered: jax.Array
+    control_time: jax.Array
+    steady: jax.Array
+    latched: Latched
+    planner_state: RobotState
+    com_at_control: jax.Array
+    outcome: Outcome
+    final_qpos: jax.Array
+    final_time: jax.Array
+    com_path: Optional[jax.Array]
+
+
+# --------------------------------------------------------------------------
+# One step
+
+
+def controlled_step(m: mjx.Model, dx: mjx.Data, control: Callable[[mjx.Data], tuple]) -> tuple[mjx.Data, object]:
+    """One MJX step with the control computed from the current state's kinematics.
+
+    As MuJoCo's ``mj_step1``; controller; ``mj_step2``: position and
+    velocity stages, then ``ctrl, xfrc_applied, aux = control(dx)`` on that
+    data, then actuation, acceleration, constraint solve and the integrator.
+    The returned data holds the next ``qpos``/``qvel``/``time`` and the
+    derived fields (``xpos``, ``geom_xpos``, ``subtree_com``, ...) of the state
+    the control saw. Euler, RK4-free models only (RK4 would re-evaluate the
+    kinematics): the integrator is the model's Euler or implicitfast.
+
+    Args:
+      m: the MJX model. dx: one environment's data.
+      control: data -> (ctrl (nu,), xfrc_applied (nbody, 6), aux pytree).
+
+    Returns:
+      (next data, aux).
+    """
+    dx = mjx.fwd_position(m, dx)
+    dx = mjx.sensor_pos(m, dx)
+    dx = mjx.fwd_velocity(m, dx)
+    dx = mjx.sensor_vel(m, dx)
+    ctrl, xfrc, aux = control(dx)
+    dx = dx.replace(ctrl=ctrl.astype(dx.ctrl.dtype), xfrc_applied=xfrc.astype(dx.xfrc_applied.dtype))
+    dx = mjx.fwd_actuation(m, dx)
+    dx = mjx.fwd_acceleration(m, dx)
+    if dx._impl.efc_J.size == 0:
+        dx = dx.replace(qacc=dx.qacc_smooth)
+    else:
+        dx = mjx.solve(m, dx)
+        dx = mjx.sensor_acc(m, dx)
+    if m.opt.integrator == mjx.IntegratorType.EULER:
+        dx = mjx.euler(m, dx)
+    elif m.opt.integrator == mjx.IntegratorType.IMPLICITFAST:
+        dx = mjx.implicit(m, dx)
+    else:
+        raise NotImplementedError(f"controlled_step: integrator {m.opt.integrator} (use Euler or implicitfast)")
+    return dx, aux
+
+
+def push_wrench(dx: mjx.Data, robot, push: Push, floor_z: float, dt: float) -> jax.Array:
+    """``xfrc_applied`` (nbody, 6) of a push at the current time (zero once it is over).
+
+    The horizontal force acts at ``push.height`` above the floor on the
+    vertical through the trunk body's CoM (``xipos``), so the wrench about
+    the trunk CoM is the force plus ``(0, 0, dz) x F``; a NaN height gives
+    dz = 0.
+    """
+    dtype = dx.xipos.dtype
+    active = dx.time < push.duration - 0.5 * dt
+    force = push.force * jnp.stack([jnp.cos(push.direction), jnp.sin(push.direction), jnp.zeros_like(push.direction)])
+    force = jnp.where(active, force, 0.0).astype(dtype)
+    dz = jnp.where(jnp.isfinite(push.height), floor_z + push.height - dx.xipos[robot.trunk_body, 2], 0.0)
+    torque = jnp.cross(jnp.stack([jnp.zeros_like(dz), jnp.zeros_like(dz), dz]), force)
+    wrench = jnp.concatenate([force, torque.astype(dtype)])
+    return jnp.zeros((robot.mj_model.nbody, 6), dtype).at[robot.trunk_body].set(wrench)
+
+
+def _controller(dx: mjx.Data, ctl: ControllerState, robot, config: RolloutConfig, dt: float):
+    """The pass-1 controller at one state: triggers, locking, motors off, torques.
+
+    Returns (new ControllerState, ctrl (nu,), fired bool (control trigger now),
+    world CoM (3,), the planner's RobotState of this state).
+    """
+    pc = config.planner
+    dtype = dx.qpos.dtype
+    t = dx.time
+    com = mjx_state.com_position(dx, robot)
+    vel = mjx_state.com_velocity(dx, robot)
+    incl = mjx_state.trunk_inclination(dx, robot)
+    centres, axes = mjx_state.sole_frames(dx, robot)
+    contact = mjx_state.contact_from_frames(centres, axes, robot, config.contact_height_tol, config.contact_tilt_tol)
+    ground_com = com.at[2].add(-robot.floor_z)
+    yaws = mjx_state.sole_yaws(axes)
+    state = RobotState(com_pos=ground_com, com_vel=vel, sole_centers=centres[:, :2], sole_yaws=yaws, in_contact=contact)
+    cp = capture_point(ground_com, vel)
+    polygon, mask = support_polygon(centres[:, :2], yaws, jnp.asarray(robot.sole_half_extents, dtype), contact)
+    trig = fall_trigger(cp, polygon, mask, pc.fall_margin, incl, pc.inclination_limit)
+    q = dx.qpos[robot.qpos_adr]
+    qd = dx.qvel[robot.dof_adr]
+
+    fall_now = ~ctl.fall_triggered & trig
+    fell = ctl.fall_triggered | trig
+    q_lock = jnp.where(fall_now, q, ctl.q_lock)
+    fall_time = jnp.where(fall_now, t, ctl.fall_time)
+    steps = jnp.where(fall_now, 0, ctl.steps_since_fall)
+    motors_off = ctl.motors_off | (incl > config.max_inclination)
+
+    target = jnp.where(fell, q_lock, jnp.asarray(robot.nominal_joints, dtype))
+    tau = joint_pd_torques(
+        q, qd, target, 0.0, jnp.asarray(robot.kp, dtype), jnp.asarray(robot.kd, dtype), jnp.asarray(robot.torque_limit, dtype)
+    )
+    tau = jnp.where(motors_off, 0.0, tau)
+    ctrl = torques_to_ctrl(tau, robot.actuator_ids, jnp.asarray(robot.actuator_scale, dtype), robot.mj_model.nu)
+
+    window = pc.collinear_window
+    sample = fell & ~ctl.control_triggered & (steps % config.control_every == 0)
+    ring = jnp.where(sample, jnp.concatenate([ctl.ring[1:], cp[None].astype(ctl.ring.dtype)]), ctl.ring)
+    n_samples = ctl.n_samples + sample.astype(jnp.int32)
+    steady_now = sample & (n_samples >= window) & (collinearity_residual(ring) < pc.collinear_tolerance)
+    timeout = sample & (steps.astype(dtype) * dt >= pc.control_time_limit - 0.5 * dt)
+    fired = steady_now | timeout
+
+    new = ControllerState(
+        fall_triggered=fell,
+        fall_time=fall_time,
+        steps_since_fall=jnp.where(fell, steps + 1, 0).astype(jnp.int32),
+        q_lock=q_lock,
+        motors_off=motors_off,
+        ring=ring,
+        n_samples=n_samples,
+        control_triggered=ctl.control_triggered | fired,
+        control_time=jnp.where(fired, t, ctl.control_time),
+        steady=jnp.where(fired, steady_now, ctl.steady),
+    )
+    return new, ctrl, fired, com, state
+
+
+#: The integration state of mjx.Data; everything else is recomputed from it by the next step.
+_STATE_FIELDS = ("qpos", "qvel", "act", "qacc_warmstart", "time")
+
+
+def _keep_state(advance, new: mjx.Data, old: mjx.Data) -> mjx.Data:
+    """``new`` where ``advance``, else ``new`` with ``old``'s integration state.
+
+    Only the state fields are selected (not every leaf of ``mjx.Data``): the
+    next step recomputes everything else from them, so a frozen environment
+    re-runs the same step from the same finite state (its derived fields,
+    ``qacc`` included, are never read by the monitor or the controller).
+    """
+    return new.replace(**{f: jnp.where(advance, getattr(new, f), getattr(old, f)) for f in _STATE_FIELDS})
+
+
+def _select(pred, a, b):
+    """``a`` where pred else ``b``, leaf by leaf over two like pytrees."""
+    return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+
+def _env_scan(m: mjx.Model, push: Push, objects: jax.Array, carry: _Carry, robot, tables: GeomTables, config: RolloutConfig):
+    """The scan of one environment; returns (final carry, CoM path or None)."""
+    dt = float(robot.mj_model.opt.timestep)
+    t_end = config.n_steps * dt
+    floor_z = float(robot.floor_z)
+    objects = jnp.asarray(objects, jnp.float32)
+
+    def body(c: _Carry, _):
+        dx0 = c.dx
+        t = dx0.time
+
+        def control(dk):
+            ctl, ctrl, fired, com, state = _controller(dk, c.ctl, robot, config, dt)
+            return ctrl, push_wrench(dk, robot, push, floor_z, dt), (ctl, fired, com, state, dk)
+
+        dx1, (ctl, fired, com, state, dk) = controlled_step(m, dx0, control)
+        active = ~c.done
+
+        # Monitor: the state the controller saw (dk's kinematics, time t).
+        low_com = com[2] - floor_z < robot.touchdown_height
+        on_floor = outcomes.non_foot_on_floor(dk.geom_xpos, dk.geom_xmat, tables, floor_z, config.floor_tol)
+        hits = outcomes.object_hits(dk.geom_xpos, dk.geom_xmat, objects, tables, floor_z)
+        mon = outcomes.update_monitor(c.mon, t, com, low_com | on_floor, hits, active)
+
+        # Latch at the control trigger: the state before this step.
+        latch_now = active & fired
+        latched = _select(
+            latch_now,
+            Latched(
+                qpos=dx0.qpos, qvel=dx0.qvel, act=dx0.act, qacc_warmstart=dx0.qacc_warmstart, time=t,
+                controller=ctl, monitor=c.mon,
+            ),
+            c.latched,
+        )
+        robot_state = _select(latch_now, state, c.robot_state)
+        com_at_control = jnp.where(latch_now, com, c.com_at_control)
+
+        # Divergence: keep the last finite state.
+        finite = jnp.all(jnp.isfinite(dx1.qpos)) & jnp.all(jnp.isfinite(dx1.qvel))
+        bounded = jnp.all(jnp.abs(jnp.where(jnp.isfinite(dx1.qvel), dx1.qvel, 0.0)) <= config.max_speed)
+        diverged_now = active & ~(finite & bounded)
+        mon = mon.replace(diverged=mon.diverged | diverged_now)
+        advance = active & ~diverged_now
+        dx_next = _keep_state(advance, dx1, dx0)
+        ctl = _select(active, ctl, c.ctl)
+
+        finished = (mon.touched & (t >= mon.touchdown_time + config.touchdown_margin - 0.5 * dt)) | (
+            t + dt >= t_end - 0.5 * dt
+        )
+        done = c.done | diverged_now | (active & finished)
+        out = com if config.record_com else None
+        return _Carry(dx_next, ctl, mon, latched, robot_state, com_at_control, done), out
+
+    return jax.lax.scan(body, carry, None, length=config.n_steps)
+
+
+def _run(m, pushes, objects, carry, robot, tables, config):
+    def one(push, objs, c):
+        final, path = _env_scan(m, push, objs, c, robot, tables, config)
+        return final, path
+
+    return jax.vmap(one)(pushes, objects, carry)
+
+
+_run_jit = jax.jit(_run, static_argnames=("robot", "tables"))
+
+
+# --------------------------------------------------------------------------
+# Initial and restart states
+
+
+def _initial_controller(robot, window: int, dtype=jnp.float32) -> ControllerState:
+    nan = jnp.full((), jnp.nan, dtype)
+    return ControllerState(
+        fall_triggered=jnp.zeros((), bool),
+        fall_time=nan,
+        steps_since_fall=jnp.zeros((), jnp.int32),
+        q_lock=jnp.asarray(robot.nominal_joints, dtype),
+        motors_off=jnp.zeros((), bool),
+        ring=jnp.zeros((window, 2), dtype),
+        n_samples=jnp.zeros((), jnp.int32),
+        control_triggered=jnp.zeros((), bool),
+        control_time=nan,
+        steady=jnp.zeros((), bool),
+    )
+
+
+def _initial_carry(m: mjx.Model, robot, n_objects: int, config: RolloutConfig) -> _Carry:
+    """One environment at the nominal pose at rest, nothing triggered."""
+    dx = mjx.make_data(m)
+    dx = dx.replace(qpos=jnp.asarray(robot.nominal_qpos, dx.qpos.dtype))
+    ctl = _initial_controller(robot, config.planner.collinear_window, dx.qpos.dtype)
+    mon = outcomes.init_monitor(n_objects, dx.qpos.dtype)
+    latched = Latched(
+        qpos=dx.qpos, qvel=dx.qvel, act=dx.act, qacc_warmstart=dx.qacc_warmstart, time=dx.time, controller=ctl, monitor=mon
+    )
+    nan3 = jnp.full((3,), jnp.nan, dx.qpos.dtype)
+    state = RobotState(
+        com_pos=nan3,
+        com_vel=nan3,
+        sole_centers=jnp.full((2, 2), jnp.nan, dx.qpos.dtype),
+        sole_yaws=jnp.full((2,), jnp.nan, dx.qpos.dtype),
+        in_contact=jnp.zeros((2,), bool),
+    )
+    return _Carry(dx, ctl, mon, latched, state, nan3, jnp.zeros((), bool))
+
+
+def restart_data(m: mjx.Model, latched: Latched) -> mjx.Data:
+    """An ``mjx.Data`` at the latched control-trigger state (one environment; vmap outside).
+
+    A fresh ``make_data`` with the latched ``qpos``, ``qvel``, ``act``,
+    ``qacc_warmstart`` and ``time``; every derived field is recomputed by the
+    next step's position and velocity stages. Controllers take the locked
+    joint angles and the motors-off flag from ``latched.controller``.
+    """
+    dx = mjx.make_data(m)
+    return dx.replace(
+        qpos=latched.qpos.astype(dx.qpos.dtype),
+        qvel=latched.qvel.astype(dx.qvel.dtype),
+        act=latched.act.astype(dx.act.dtype),
+        qacc_warmstart=latched.qacc_warmstart.astype(dx.qacc_warmstart.dtype),
+        time=jnp.asarray(latched.time, dx.time.dtype),
+    )
+
+
+def _broadcast_objects(objects, batch: int) -> jax.Array:
+    objects = jnp.asarray(objects, jnp.float32)
+    if objects.ndim == 2:
+        objects = jnp.broadcast_to(objects, (batch,) + objects.shape)
+    if objects.ndim != 3 or objects.shape[0] != batch or objects.shape[2] != 4:
+        raise ValueError(f"objects must be (N, 4) or (B, N, 4) with B = {batch}, got {tuple(objects.shape)}")
+    return objects
+
+
+def _batch_size(pushes: Push) -> int:
+    return int(jnp.shape(pushes.force)[0])
+
+
+def _initial_batch(m: mjx.Model, robot, batch: int, n_objects: int, config: RolloutConfig) -> _Carry:
+    one = _initial_carry_jit(m, robot, n_objects, config)
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), one)
+
+
+_initial_carry_jit = jax.jit(_initial_carry, static_argnames=("robot", "n_objects"))
+
+
+def _result(final: _Carry, path, config: RolloutConfig) -> Pass1Result:
+    ctl = final.ctl
+    outcome = jax.vmap(outcomes.finish_outcome, in_axes=(0, 0, 0, None))(
+        final.mon, final.com_at_control, ctl.control_triggered, config.horizon
+    )
+    return Pass1Result(
+        fall_triggered=ctl.fall_triggered,
+        fall_time=ctl.fall_time,
+        control_triggered=ctl.control_triggered,
+        control_time=ctl.control_time,
+        steady=ctl.steady,
+        latched=final.latched,
+        planner_state=final.robot_state,
+        com_at_control=final.com_at_control,
+        outcome=outcome,
+        final_qpos=final.dx.qpos,
+        final_time=final.dx.time,
+        com_path=path,
+    )
+
+
+# --------------------------------------------------------------------------
+# Public entry points
+
+
+def pass1(m: mjx.Model, robot, pushes: Push, objects, config: RolloutConfig, tables: Optional[GeomTables] = None) -> Pass1Result:
+    """Pass 1 (the no-controller baseline) of a batch of pushes in MJX.
+
+    Args:
+      m: ``mjx.put_model(robot.mj_model)``.
+      robot: the RobotModel (static: its arrays are compiled in).
+      pushes: a batched :class:`mjxfall.kernels.push.Push`, fields (B,):
+        direction rad, force N, duration s, height m (NaN: trunk CoM).
+      objects: (N, 4) or (B, N, 4) ``[x, y, r, height]`` rows, world frame,
+        m; r <= 0 rows are padding.
+      config: the RolloutConfig (``make_rollout_config``).
+      tables: the robot's GeomTables (default ``outcomes.geom_tables(robot)``).
+
+    Returns:
+      Pass1Result with a leading batch axis B. One compiled program per
+      (robot, B, N, static config); the run is a single jitted scan.
+    """
+    tables = outcomes.geom_tables(robot) if tables is None else tables
+    batch = _batch_size(pushes)
+    objects = _broadcast_objects(objects, batch)
+    carry = _initial_batch(m, robot, batch, int(objects.shape[1]), config)
+    final, path = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
+    return _result(final, path, config)
+
+
+def _carry_from_latched(m: mjx.Model, p1: Pass1Result) -> _Carry:
+    lat = p1.latched
+    dx = jax.vmap(lambda l: restart_data(m, l))(lat)
+    # Environments that never reached the control trigger do not run (done).
+    return _Carry(
+        dx=dx,
+        ctl=lat.controller,
+        mon=lat.monitor,
+        latched=lat,
+        robot_state=p1.planner_state,
+        com_at_control=p1.com_at_control,
+        done=~p1.control_triggered,
+    )
+
+
+_carry_from_latched_jit = jax.jit(_carry_from_latched)
+
+
+def pass2_no_action(
+    m: mjx.Model, robot, pushes: Push, objects, p1: Pass1Result, config: RolloutConfig, tables: Optional[GeomTables] = None
+) -> Outcome:
+    """Pass 2 with the No Action strategy: from the latched state, joints locked, to touchdown.
+
+    Restarts every environment at its latched control-trigger state
+    (:func:`restart_data`) with pass 1's controller state (joints locked at
+    the fall trigger's angles, motors off past the inclination limit) and
+    monitor (hits so far), and runs the same compiled scan as pass 1 until
+    touchdown plus the margin or the horizon's end time. Environments
+    without a control trigger keep pass 1's outcome.
+
+    Args: as :func:`pass1`, plus ``p1``, the pass-1 result of the same
+    pushes, objects and config.
+
+    Returns:
+      the Outcome (batched), which equals pass 1's up to float32 round-off.
+    """
+    tables = outcomes.geom_tables(robot) if tables is None else tables
+    batch = _batch_size(pushes)
+    objects = _broadcast_objects(objects, batch)
+    carry = _carry_from_latched_jit(m, p1)
+    final, _ = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
+    res = _result(final, None, config)
+    keep = p1.control_triggered
+    return jax.tree.map(
+        lambda new, old: jnp.where(keep.reshape(keep.shape + (1,) * (new.ndim - 1)), new, old), res.outcome, p1.outcome
+    )
