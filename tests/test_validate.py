@@ -1,0 +1,231 @@
+"""The MJX validation tier: pass 2 (execution from the latched state) and validate().
+
+One batch of 4 pushes. Compiled programs are shared by module fixtures:
+pass 1 and the batched planner once (inside ``validate``), pass 2 once
+(``validate``'s pass 2 and the hand-built plans of ``hand`` run the same
+compiled program: a Plan is converted to an ExecutionPlan outside the jit).
+
+Measured (CPU, float32 MJX, 5 ms Euler; ``pytest -s`` prints them):
+  No Action from the latched state (envs 0 and 3): touchdown 1.045 / 1.460 s
+    in both passes (0 ms apart), directions 0.00 / 169.95 deg vs -0.00 /
+    169.96 deg; the object hit is kept.
+  Hand-built lift of the left leg (5 cm in lift_time 0.1 s) while tipping
+    forward: the sole centre peaks 5.3 cm above the floor.
+  Hand-built step of the right foot 0.25 m forward in 0.4 s while tipping
+    forward: lands 2.1 cm from the target (x-y), 4.6 mm into the floor, peak
+    clearance 6.1 cm, stance sole drift 1.2 cm.
+  The planner's own step (env 0, object ahead: STEP_LEFT, switch time
+    0.219 s): at 0.219 s the sole is 13 cm from its target and 2.7 cm up:
+    the planner's step times are too short for this robot's execution.
+  Motors off before touchdown in every fall; max |ctrl| after off = 0.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mjxfall.kernels.planner import default_planner_config
+from mjxfall.kernels.push import Push
+from mjxfall.kernels.strategies import Strategy
+from mjxfall.robot import load_robot, nominal_data
+from mjxfall.sim import execution as ex
+from mjxfall.sim import rollout
+from mjxfall.sim import validate as V
+from mjxfall.sim.outcomes import Status
+
+from tests.test_robot import ASIMO_SPEC
+
+HORIZON_S = 1.5
+MARGIN_S = 0.15  # 330 steps
+PUSH_S = 0.1
+# env 0: forward, an object on its path; 1: forward-left (both soles down at the
+# control trigger); 2: forward, harder; 3: back-left.
+DIRECTIONS_DEG = np.array([0.0, 20.0, 0.0, 135.0])
+FORCES_N = np.array([400.0, 420.0, 450.0, 400.0])
+B = 4
+N_OBJ = 2
+ENV_OBJECT, ENV_LIFT, ENV_STEP, ENV_OTHER = range(B)
+
+LIFT_HEIGHT = 0.05  # m, the hand-built lift
+STEP_DURATION = 0.4  # s, the hand-built step
+STEP_RADIUS = 0.25  # m, forward of the swing sole's latched position
+LIFT_CLEAR = 0.02  # m, the lifted sole centre must rise at least this far above the floor
+LANDING_TOL = 0.05  # m, landed sole centre (x-y) to the target
+FLOOR_TOL = 0.012  # m, landed sole centre height
+TD_TOL = 0.020  # s, No Action pass 2 vs pass 1
+DIR_TOL = math.radians(2.0)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot(None, ASIMO_SPEC)
+
+
+@pytest.fixture(scope="module")
+def mx(robot):
+    return mjx.put_model(robot.mj_model)
+
+
+@pytest.fixture(scope="module")
+def config(robot):
+    return rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=HORIZON_S, touchdown_margin=MARGIN_S)
+
+
+@pytest.fixture(scope="module")
+def pushes(robot):
+    com_height = float(nominal_data(robot).subtree_com[robot.trunk_body][2] - robot.floor_z)
+    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    return Push(
+        direction=f32(np.deg2rad(DIRECTIONS_DEG)),
+        force=f32(FORCES_N),
+        duration=f32(np.full(B, PUSH_S)),
+        height=f32(np.full(B, com_height)),
+    )
+
+
+@pytest.fixture(scope="module")
+def objects():
+    obj = np.zeros((B, N_OBJ, 4), np.float32)
+    obj[ENV_OBJECT, 0] = [0.8, 0.0, 0.15, 1.0]  # on the forward fall path: the baseline hits it
+    obj[ENV_OTHER, 1] = [0.0, 0.0, 0.0, 1.0]  # padding
+    return jnp.asarray(obj)
+
+
+@pytest.fixture(scope="module")
+def validation(mx, robot, pushes, objects, config):
+    val = V.validate(mx, robot, pushes, objects, config, default_planner_config(), robot.planner_params())
+    return jax.tree.map(np.asarray, val)
+
+
+def _hand_plans(p1, robot):
+    """NA, lift the left leg, step the right foot STEP_RADIUS forward, NA."""
+    soles = np.asarray(p1.planner_state.sole_centers)  # world x-y at the control trigger
+    target = soles[ENV_STEP, 1] + np.array([STEP_RADIUS, 0.0])
+    items = [
+        ex.make_execution_plan(Strategy.NO_ACTION),
+        ex.make_execution_plan(Strategy.LIFT_LEFT, lift_time=robot.lift_time, lift_height=LIFT_HEIGHT),
+        ex.make_execution_plan(
+            Strategy.STEP_RIGHT, target, STEP_DURATION, robot.lift_time, robot.landing_time, LIFT_HEIGHT
+        ),
+        ex.make_execution_plan(Strategy.NO_ACTION),
+    ]
+    return jax.tree.map(lambda *a: jnp.stack(a), *items), target
+
+
+@pytest.fixture(scope="module")
+def hand(mx, robot, pushes, objects, config, validation):
+    p1 = jax.tree.map(jnp.asarray, validation.pass1)
+    plans, target = _hand_plans(validation.pass1, robot)
+    res = V.pass2(mx, robot, pushes, objects, p1, plans, config)
+    return jax.tree.map(np.asarray, res), target
+
+
+# --------------------------------------------------------------------------
+
+
+def test_all_pushes_reach_the_control_trigger(validation):
+    assert validation.control_triggered.all()
+    assert validation.pass2.executed.all()
+
+
+def test_no_action_reproduces_pass1(validation, hand):
+    res, _ = hand
+    o1 = validation.baseline
+    for e in (ENV_OBJECT, ENV_OTHER):
+        o2 = jax.tree.map(lambda x: x[e], res.outcome)
+        print(f"env {e}: touchdown p1 {o1.touchdown_time[e]:.3f} p2 {o2.touchdown_time:.3f} s; direction p1 "
+              f"{math.degrees(o1.actual_direction[e]):.2f} p2 {math.degrees(o2.actual_direction):.2f} deg")
+        assert o2.status == o1.status[e] and o2.fell == o1.fell[e] and o2.hit == o1.hit[e]
+        np.testing.assert_array_equal(o2.hit_objects, o1.hit_objects[e])
+        assert abs(o2.touchdown_time - o1.touchdown_time[e]) <= TD_TOL
+        diff = (o2.actual_direction - o1.actual_direction[e] + math.pi) % (2 * math.pi) - math.pi
+        assert abs(diff) <= DIR_TOL
+    # The object on the forward path is hit by the baseline and by No Action alike.
+    assert o1.hit[ENV_OBJECT] and res.outcome.hit[ENV_OBJECT]
+
+
+def test_lifted_sole_rises_clear_of_the_floor(validation, hand, robot):
+    res, _ = hand
+    # The lifted (left) sole was on the floor at the control trigger.
+    assert validation.pass1.planner_state.in_contact[ENV_LIFT, 0]
+    h = res.swing_max_height[ENV_LIFT]
+    top = res.landing_pos[ENV_LIFT, 2] - robot.floor_z
+    print(f"lift: max sole centre height {h * 100:.1f} cm, at lift_time {top * 100:.1f} cm")
+    assert h > LIFT_CLEAR
+    assert res.done_executing[ENV_LIFT]
+
+
+def test_stepping_sole_lands_near_its_target(hand, robot):
+    res, target = hand
+    landed = res.landing_pos[ENV_STEP]
+    err = float(np.linalg.norm(landed[:2] - target))
+    print(f"step: landed {err * 100:.1f} cm from the target, {(landed[2] - robot.floor_z) * 1000:.1f} mm above the floor, "
+          f"peak clearance {res.swing_max_height[ENV_STEP] * 100:.1f} cm, stance drift {res.stance_drift[ENV_STEP] * 100:.1f} cm")
+    assert res.done_executing[ENV_STEP]
+    assert err < LANDING_TOL
+    assert abs(landed[2] - robot.floor_z) < FLOOR_TOL
+    assert res.swing_max_height[ENV_STEP] > LIFT_CLEAR
+
+
+def test_torques_are_zero_after_motors_off(validation, hand):
+    for res in (validation.pass2, hand[0]):
+        print("motors off at", res.motors_off_time, "max |ctrl| after", res.max_ctrl_after_off)
+        fell = res.outcome.fell
+        assert res.motors_off[fell].all()  # every fall passes the inclination limit
+        assert np.isfinite(res.motors_off_time[res.motors_off]).all()
+        assert np.isnan(res.motors_off_time[~res.motors_off]).all()
+        assert (res.max_ctrl_after_off == 0.0).all()
+        assert (res.motors_off_time[fell] <= res.outcome.touchdown_time[fell] + MARGIN_S).all()
+
+
+def test_planner_plans_are_executed(validation, robot):
+    plan, res = validation.plan, validation.pass2
+    np.testing.assert_array_equal(res.plan.strategy, plan.strategy)
+    for e in range(B):
+        s = int(plan.strategy[e])
+        print(f"env {e}: {Strategy(s).name}, step target {plan.step_target[e]}, switch "
+              f"{plan.candidates.switch_time[e, plan.chosen[e]]:.3f} s, swing max {res.swing_max_height[e] * 100:.1f} cm, "
+              f"at t_end {res.landing_pos[e]}")
+        if s in (Strategy.LIFT_LEFT, Strategy.LIFT_RIGHT):
+            assert res.swing_max_height[e] > LIFT_CLEAR
+        if s in (Strategy.STEP_LEFT, Strategy.STEP_RIGHT):
+            # It left the floor. Where it is at the planner's switch time is
+            # measured, not asserted: the planner's 0.22 s steps are too short
+            # for this robot (see the module docstring).
+            assert res.swing_max_height[e] > LIFT_CLEAR
+            miss = np.linalg.norm(res.landing_pos[e, :2] - plan.step_target[e])
+            print(f"  planner step: at its switch time {miss * 100:.1f} cm from the target (x-y), "
+                  f"{(res.landing_pos[e, 2] - robot.floor_z) * 100:.1f} cm above the floor")
+
+
+def test_validate_outputs_are_finite_and_flags_consistent(validation):
+    v = validation
+    b, c = v.baseline, v.controller
+    for o in (b, c):
+        assert (o.status != Status.DIVERGED).all()
+        assert np.isfinite(o.touchdown_time[o.fell]).all()
+    assert np.isfinite(v.plan.predicted_direction).all() and np.isfinite(v.plan.predicted_time).all()
+    assert np.isfinite(v.pass2.final_qpos).all()
+    np.testing.assert_array_equal(v.rescued, b.hit & c.safe)
+    np.testing.assert_array_equal(v.harmed, b.safe & c.hit)
+    np.testing.assert_array_equal(v.unavoidable, v.plan.unavoidable & v.control_triggered)
+    both = np.isfinite(v.plan.predicted_direction) & np.isfinite(c.actual_direction)
+    assert np.isfinite(v.prediction_error[both]).all() and np.isnan(v.prediction_error[~both]).all()
+    expect = (v.plan.predicted_direction - c.actual_direction + np.pi) % (2 * np.pi) - np.pi
+    np.testing.assert_allclose(v.prediction_error[both], expect[both], atol=1e-5)
+    assert (np.abs(v.prediction_error[both]) <= np.pi).all()
+    for e in range(B):
+        print(f"env {e}: {Strategy(int(v.plan.strategy[e])).name}, baseline hit {b.hit[e]} safe {b.safe[e]}, "
+              f"controller hit {c.hit[e]} safe {c.safe[e]}, rescued {v.rescued[e]}, harmed {v.harmed[e]}, "
+              f"prediction error {math.degrees(v.prediction_error[e]):.1f} deg")
+
+
+def test_pass2_compiled_once(validation, hand):
+    """validate()'s pass 2 (a planner Plan) and the hand-built ExecutionPlans share one program."""
+    assert V.TRACE_COUNT == 1
