@@ -106,3 +106,11 @@ def test_allowable_step_reach_and_side():
     assert not bool(allowable_step(stance_right + jnp.array([0.1, -0.3]), stance_right, 0.0, LEFT, spread, gap))
     # The side is measured in the stance sole's frame: turned by 90 degrees, "right" is +x.
     assert bool(allowable_step(jnp.array([0.3, 0.0]), jnp.zeros(2), np.pi / 2, RIGHT, spread, gap))
+
+
+def test_time_limit_fires_on_the_sample_that_reaches_it_in_float32():
+    """10 x 0.02 s is 0.19999999 s in float32: the 0.2 s limit still fires at sample 10, not 11."""
+    wiggle = np.stack([np.arange(20) * 0.01, 0.02 * (np.arange(20) % 2)], 1)  # never collinear
+    times = jnp.arange(20, dtype=jnp.float32) * jnp.float32(0.02)
+    index, steady = first_control_trigger(jnp.asarray(wiggle, jnp.float32), times, 1e-4, jnp.float32(0.2), 5)
+    assert int(index) == 10 and not bool(steady)

@@ -13,6 +13,10 @@ import jax.numpy as jnp
 
 from mjxfall.kernels.support import polygon_signed_distance
 
+# Sample times are multiples of the control period in float32 (10 x 0.02 s is
+# 0.19999999 s); a time limit counts as reached within this tolerance, s.
+TIME_EPS = 1e-6
+
 
 def fall_trigger(capture_point, polygon, polygon_mask, margin, trunk_inclination, inclination_limit):
     """Whether the fall is inevitable enough to stop balancing.
@@ -67,7 +71,7 @@ def control_trigger(recent_capture_points, time_since_fall_trigger, tolerance, t
       (triggered, steady) bool scalars.
     """
     steady = collinearity_residual(recent_capture_points) < tolerance
-    return steady | (time_since_fall_trigger >= time_limit), steady
+    return steady | (time_since_fall_trigger >= time_limit - TIME_EPS), steady
 
 
 def first_control_trigger(capture_points, sample_times, tolerance, time_limit, window):
@@ -90,7 +94,7 @@ def first_control_trigger(capture_points, sample_times, tolerance, time_limit, w
     residual = collinearity_residual(windows)
     end_index = starts + window - 1
     steady_at = jnp.zeros(count, bool).at[end_index].set(residual < tolerance)
-    fire = steady_at | (sample_times >= time_limit)
+    fire = steady_at | (sample_times >= time_limit - TIME_EPS)
     fire = fire.at[-1].set(True)
     index = jnp.argmax(fire).astype(jnp.int32)
     return index, steady_at[index]

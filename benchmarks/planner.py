@@ -1,0 +1,596 @@
+"""Planner-tier benchmark: jit(vmap(plan_push)) against a plain NumPy loop (DESIGN 6).
+
+Pushes planned per second with the full candidate set (default config: 39
+candidates, 20 ms RK4 steps over 1.5 s) for the plan tier's kernel form,
+``jax.jit(jax.vmap(lambda push: plan_push(push, objects, robot, config)))``
+(the scene, robot and config closed over, as ``mjxfall.sweep.plan_tier``
+does), at several batch sizes, side by side with ``benchmarks/numpy_planner.py``
+(the same math as a per-push Python loop) on the first pushes of the same
+batch. Prints a table and writes JSON.
+
+Method:
+- Throughput excludes compilation. Each batch is split into per-call chunks
+  of at most ``--max-call-batch`` pushes (the last one padded, so one compile
+  serves every chunk); all chunks are on the device before the clock starts.
+  One untimed warm-up pass, then ``--repeats`` timed passes; each pass ends
+  with ``jax.block_until_ready`` on the results, which stay on the device (no
+  device-to-host copy in the figure). The headline is the median pass; the
+  best is reported too.
+- Compile time: trace + lower + XLA compile of the per-call shape, measured
+  with ``jit(...).lower(...).compile()`` in this process with no persistent
+  cache (cold). With ``--cache-dir``, two fresh child processes compile the
+  largest per-call shape with JAX's persistent compilation cache in that
+  folder: the first populates it (unless the entry is already there), the
+  second is the warm-cache compile a later run pays.
+- The NumPy loop plans the first ``--numpy-pushes`` pushes of the batch one
+  at a time (float64), once in full (the same work as the kernel) and once
+  "lazy" (no plan without a fall trigger, no landing pendulum for an invalid
+  step); its results are checked against the kernel's on those pushes.
+- ``--profile`` (on by default) also times the pendulum alone
+  (``predict_fall`` on as many (state, polygon) pairs as the planner solves)
+  and counts the NumPy loop's pendulum steps, to show where the time goes.
+
+The script imports neither ``mjxfall.robot`` nor ``mjxfall.sweep`` (they need
+mujoco and pydantic): the scene TOML is read with ``tomllib`` and the
+ASIMO-like robot numbers are copied below (``tests/test_numpy_planner.py``
+checks they equal ``mjxfall.robot.asimo_like_params()``).
+
+Run from the repository root:
+
+    python -m benchmarks.planner                       # CPU defaults: 1024 4096 16384
+    python -m benchmarks.planner --batch 65536 1048576 --cache-dir .cache/jax-bench
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import platform
+import statistics
+import subprocess
+import sys
+import time
+import tomllib
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:  # `python benchmarks/planner.py` as well as `python -m benchmarks.planner`
+    sys.path.insert(0, str(ROOT))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from benchmarks import numpy_planner  # noqa: E402
+from mjxfall.kernels.pendulum import predict_fall  # noqa: E402
+from mjxfall.kernels.planner import PLANNER_DEFAULTS, make_planner_config  # noqa: E402
+from mjxfall.kernels.push import Push, plan_push  # noqa: E402
+from mjxfall.kernels.robot_params import RobotParams  # noqa: E402
+from mjxfall.kernels.support import support_polygon  # noqa: E402
+
+DEFAULT_SCENE = ROOT / "sweeps" / "figure1_scene.toml"
+
+# ---------------------------------------------------------------------------
+# The ASIMO-like robot, copied from mjxfall.robot (asimo_like_params and
+# _default_foot_jacobian) so that the benchmark needs neither mujoco nor
+# pydantic. tests/test_numpy_planner.py asserts these equal the original.
+
+_LEG_LENGTH = 0.60  # m, hip to sole
+_SHANK_LENGTH = 0.30  # m, knee to sole
+
+
+def _default_foot_jacobian() -> np.ndarray:
+    """J_RL (3, 12): copy of ``mjxfall.robot._default_foot_jacobian``."""
+    right = np.zeros((3, 6))
+    right[:, 0] = [0.0, 0.02, 0.0]  # hip yaw
+    right[:, 1] = [0.0, _LEG_LENGTH, 0.0]  # hip roll
+    right[:, 2] = [_LEG_LENGTH, 0.0, 0.02]  # hip pitch
+    right[:, 3] = [_SHANK_LENGTH, 0.0, -0.07]  # knee
+    right[:, 4] = [0.10, 0.0, 0.02]  # ankle pitch
+    right[:, 5] = [0.0, 0.10, 0.0]  # ankle roll
+    mirror_y = np.diag([1.0, -1.0, 1.0])
+    flip_roll_yaw = np.diag([-1.0, -1.0, 1.0, 1.0, 1.0, -1.0])
+    left = -mirror_y @ right @ flip_roll_yaw
+    return np.concatenate([left, right], axis=1)
+
+
+ASIMO_LIKE = dict(
+    mass=50.0,
+    com_height=0.65,
+    height=1.30,
+    leg_spread=0.60,
+    touchdown_height=0.35,
+    sole_half_extents=[[0.11, 0.075], [0.11, 0.075]],
+    foot_positions=[[0.0, 0.09], [0.0, -0.09]],
+    foot_yaws=[0.0, 0.0],
+    foot_jacobian=_default_foot_jacobian(),
+    leg_velocity_limits=np.full(12, 5.0),
+    lift_time=0.10,
+    landing_time=0.10,
+    min_foot_gap=0.16,
+)
+
+
+def asimo_like_robot() -> RobotParams:
+    """``mjxfall.robot.asimo_like_params()`` without importing mjxfall.robot (float32)."""
+    return RobotParams(**{k: jnp.asarray(v, dtype=jnp.float32) for k, v in ASIMO_LIKE.items()})
+
+
+# ---------------------------------------------------------------------------
+# Scene TOML without pydantic
+
+
+def load_scene_toml(path):
+    """(objects (N, 3) float32 [x, y, r], RobotParams, PlannerConfig) from a scene TOML.
+
+    The same reading as ``mjxfall.sweep.config.load_scene`` for valid files,
+    without its validation: ``[robot]`` radius/height replace the robot
+    circle and height, ``[planner]`` keys go to ``make_planner_config`` with
+    the scene's ``reach_factor``.
+    """
+    data = tomllib.loads(pathlib.Path(path).read_text())
+    scene = data.get("scene", {})
+    rows = [[o["x"], o["y"], o["radius"]] for o in scene.get("objects", [])]
+    objects = np.asarray(rows, dtype=np.float32).reshape(-1, 3)
+    robot = asimo_like_robot()
+    dims = data.get("robot", {})
+    if "radius" in dims:
+        robot = robot.replace(leg_spread=jnp.float32(2 * dims["radius"]))
+    if "height" in dims:
+        robot = robot.replace(height=jnp.float32(dims["height"]))
+    planner = {k: v for k, v in data.get("planner", {}).items() if k in PLANNER_DEFAULTS}
+    config = make_planner_config(**planner, reach_factor=float(scene.get("reach_factor", 1.5)))
+    return objects, robot, config
+
+
+# ---------------------------------------------------------------------------
+# Pushes
+
+
+def make_pushes(n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Random pushes (float32): direction uniform on the circle, 100-900 N, 50/100/200 ms, at 0.65 m.
+
+    About 70 % of them trigger a fall on the ASIMO-like robot. One generator
+    per field, so the first k pushes are the same whatever n is (the NumPy
+    subset does not depend on the batch sizes asked for).
+    """
+    rng = [np.random.default_rng([seed, field]) for field in range(3)]
+    return dict(
+        direction=rng[0].uniform(-np.pi, np.pi, n).astype(np.float32),
+        force=rng[1].uniform(100.0, 900.0, n).astype(np.float32),
+        duration=rng[2].choice(np.array([0.05, 0.1, 0.2], np.float32), n),
+        height=np.full(n, 0.65, np.float32),
+    )
+
+
+def _push(arrays, lo, hi, pad_to, sharding=None):
+    """Push of rows lo:hi padded (with row lo) to pad_to rows, on the default device (or sharded)."""
+    def part(x):
+        x = x[lo:hi]
+        if len(x) < pad_to:
+            x = np.concatenate([x, np.repeat(x[:1], pad_to - len(x))])
+        return jax.device_put(x, sharding)
+
+    return Push(**{k: part(v) for k, v in arrays.items()})
+
+
+def make_kernel(objects, robot, config):
+    """The plan tier's kernel: jit(vmap(plan_push)) with scene, robot and config closed over."""
+    objects = jnp.asarray(objects)
+    return jax.jit(jax.vmap(lambda push: plan_push(push, objects, robot, config)))
+
+
+# ---------------------------------------------------------------------------
+# Machine
+
+
+def machine_info() -> dict:
+    cpu = "unknown"
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        cpu = platform.processor() or "unknown"
+    dev = jax.devices()[0]
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except AttributeError:
+        affinity = os.cpu_count()
+    return dict(
+        platform=dev.platform,
+        device_kind=dev.device_kind,
+        device_count=jax.device_count(),
+        cpu_model=cpu,
+        cpu_count=os.cpu_count(),
+        cpus_usable=affinity,
+        jax_version=jax.__version__,
+        jaxlib_version=_jaxlib_version(),
+        numpy_version=np.__version__,
+        python_version=platform.python_version(),
+        hostname=platform.node(),
+        xla_flags=os.environ.get("XLA_FLAGS", ""),
+    )
+
+
+def _jaxlib_version():
+    try:
+        import jaxlib
+
+        return jaxlib.__version__
+    except Exception:  # pragma: no cover
+        return None
+
+
+# ---------------------------------------------------------------------------
+# Compile-time probes
+
+
+def _compile(kernel, sample) -> dict:
+    t0 = time.perf_counter()
+    lowered = kernel.lower(sample)
+    t1 = time.perf_counter()
+    compiled = lowered.compile()
+    t2 = time.perf_counter()
+    return dict(trace_lower_s=t1 - t0, compile_s=t2 - t1, total_s=t2 - t0, compiled=compiled)
+
+
+def _compile_probe(args) -> None:
+    """Child process: compile one per-call shape with the persistent cache, print JSON."""
+    jax.config.update("jax_compilation_cache_dir", args.cache_dir)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    objects, robot, config = load_scene_toml(args.scene)
+    pushes = make_pushes(args.call_batch, args.seed)
+    sample = _push(pushes, 0, args.call_batch, args.call_batch, batch_sharding(args.shard))
+    out = _compile(make_kernel(objects, robot, config), sample)
+    out.pop("compiled")
+    print("COMPILE_PROBE " + json.dumps(out), flush=True)
+
+
+def _count_files(folder: pathlib.Path) -> int:
+    return sum(1 for p in folder.rglob("*") if p.is_file()) if folder.exists() else 0
+
+
+def cached_compile(args, call_batch: int) -> dict:
+    """Two fresh processes compiling with the persistent cache in --cache-dir."""
+    cache = pathlib.Path(args.cache_dir).resolve()
+    cache.mkdir(parents=True, exist_ok=True)
+    results = []
+    for attempt in ("populate", "warm"):
+        before = _count_files(cache)
+        cmd = [sys.executable, "-m", "benchmarks.planner", "--compile-probe", "--cache-dir", str(cache),
+               "--call-batch", str(call_batch), "--scene", str(args.scene), "--seed", str(args.seed)]
+        cmd += ["--shard"] if args.shard else []
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env={**os.environ})
+        line = [ln for ln in proc.stdout.splitlines() if ln.startswith("COMPILE_PROBE ")]
+        if proc.returncode != 0 or not line:
+            raise RuntimeError(f"compile probe failed ({proc.returncode}): {proc.stderr[-2000:]}")
+        entry = json.loads(line[0].split(" ", 1)[1])
+        entry.update(process=attempt, cache_files_before=before, cache_files_after=_count_files(cache))
+        results.append(entry)
+    return dict(cache_dir=str(cache), call_batch=call_batch, method="two fresh child processes", runs=results)
+
+
+# ---------------------------------------------------------------------------
+# Timing
+
+
+def batch_sharding(shard: bool):
+    """None (default device), or the batch axis split over every local device."""
+    if not shard:
+        return None
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    return NamedSharding(Mesh(np.array(jax.local_devices()), ("batch",)), PartitionSpec("batch"))
+
+
+def time_batch(kernels: dict, objects, robot, config, pushes, batch: int, max_call: int, repeats: int,
+               sharding=None) -> dict:
+    call = min(batch, max_call)
+    if sharding is not None:  # every device gets an equal share
+        n_dev = jax.local_device_count()
+        call = -(-call // n_dev) * n_dev
+    n_calls = -(-batch // call)
+    chunks = [_push(pushes, i * call, min((i + 1) * call, batch), call, sharding) for i in range(n_calls)]
+    compile_info = None
+    if call not in kernels:
+        info = _compile(make_kernel(objects, robot, config), chunks[0])
+        kernels[call] = info.pop("compiled")
+        compile_info = info
+    compiled = kernels[call]
+
+    def one_pass():
+        t0, c0 = time.perf_counter(), time.process_time()
+        previous = None
+        for chunk in chunks:
+            out = compiled(chunk)
+            if previous is not None:  # at most two calls in flight: bounded device memory
+                jax.block_until_ready(previous)
+            previous = out
+        jax.block_until_ready(previous)
+        return time.perf_counter() - t0, time.process_time() - c0
+
+    one_pass()  # warm-up
+    passes = [one_pass() for _ in range(repeats)]
+    times = [w for w, _ in passes]
+    median, best = statistics.median(times), min(times)
+    return dict(
+        process_cpu_s=[c for _, c in passes],
+        pushes_per_cpu_s_median=batch / statistics.median([c for _, c in passes]),
+        batch=batch,
+        call_batch=call,
+        calls=n_calls,
+        padded_pushes=n_calls * call - batch,
+        pass_times_s=times,
+        median_s=median,
+        best_s=best,
+        pushes_per_s_median=batch / median,
+        pushes_per_s_best=batch / best,
+        compile=compile_info,
+    )
+
+
+def numpy_baseline(objects, robot, config, pushes, count: int, lazy: bool):
+    robot_np = numpy_planner.numpy_robot(robot, np.float64)
+    config_np = numpy_planner.numpy_config(config, np.float64)
+    results, times = [], []
+    c0 = time.process_time()
+    for i in range(count):
+        t0 = time.perf_counter()
+        out = numpy_planner.plan_push_numpy(
+            pushes["direction"][i], pushes["force"][i], pushes["duration"][i], pushes["height"][i],
+            objects, robot_np, config_np, lazy=lazy,
+        )
+        times.append(time.perf_counter() - t0)
+        results.append(out)
+    total = sum(times)
+    cpu = time.process_time() - c0
+    steps = [r["pendulum_steps"] for r in results]
+    return results, dict(
+        pushes=count,
+        lazy=lazy,
+        dtype="float64",
+        total_s=total,
+        per_push_s=total / count,
+        per_push_median_s=statistics.median(times),
+        pushes_per_s=count / total,
+        process_cpu_s=cpu,
+        pendulum_steps_per_push=float(np.mean(steps)),
+        seconds_per_pendulum_step=total / max(sum(steps), 1),
+    )
+
+
+def check_agreement(results, jax_out) -> dict:
+    """Compare NumPy-loop results with the kernel's on the same pushes."""
+    plan, trig = jax_out.plan, jax_out.trigger
+    mism = dict(falls=0, steady=0, valid=0, chosen=0, strategy=0)
+    max_dir, max_score = 0.0, 0.0
+    for i, r in enumerate(results):
+        mism["falls"] += r["falls"] != bool(trig.falls[i])
+        mism["steady"] += r["steady"] != bool(trig.steady[i])
+        if not r.get("planned", True) or "chosen" not in r:
+            continue
+        cand = plan.candidates
+        mism["valid"] += not np.array_equal(r["candidate_valid"], np.asarray(cand.valid[i]))
+        mism["chosen"] += r["chosen"] != int(plan.chosen[i])
+        mism["strategy"] += r["strategy"] != int(plan.strategy[i])
+        both = r["candidate_falls"] & np.asarray(cand.falls[i]) & np.isfinite(r["candidate_direction"])
+        if both.any():
+            d = np.abs(numpy_planner.wrap_angle(r["candidate_direction"][both] - np.asarray(cand.direction[i])[both]))
+            max_dir = max(max_dir, float(d.max()))
+        finite = np.isfinite(np.asarray(cand.score[i])) & np.isfinite(r["candidate_score"])
+        if finite.any():
+            max_score = max(max_score, float(np.abs(r["candidate_score"][finite] - np.asarray(cand.score[i])[finite]).max()))
+    return dict(pushes=len(results), mismatches={k: int(v) for k, v in mism.items()},
+                max_direction_diff_rad=max_dir, max_score_diff=max_score)
+
+
+def profile_pendulum(robot, config, pushes, count: int, repeats: int) -> dict:
+    """Time predict_fall alone on the planner's workload: 42 pendulum solves per push.
+
+    Per push the planner solves 1 (tipping to the control trigger) + 1 (NA) +
+    2 (lifts) + 2 (stance-foot tipping) + 2 R A (landed steps) = 42 pendulums
+    of n_steps RK4 steps each (the kernel always runs every step, masked after
+    touchdown). Here those are 42 copies of each push's impulse state on the
+    double-support polygon: same shapes, same step count.
+    """
+    n_solves = 6 + 2 * config.step_radii.shape[0] * config.step_angles.shape[0]
+    speed = pushes["force"][:count] * pushes["duration"][:count] * pushes["height"][:count] / float(robot.mass * robot.com_height)
+    vel = np.stack([speed * np.cos(pushes["direction"][:count]), speed * np.sin(pushes["direction"][:count]),
+                    np.zeros(count, np.float32)], -1)
+    vel = np.repeat(vel, n_solves, axis=0).astype(np.float32)
+    pos = np.tile(np.array([0.0, 0.0, float(robot.com_height)], np.float32), (len(vel), 1))
+    contact = jnp.ones(2, bool)
+
+    def fall_with_polygon(p, v):
+        polygon, mask = support_polygon(robot.foot_positions, robot.foot_yaws, robot.sole_half_extents, contact)
+        return predict_fall(p, v, polygon, mask, robot.touchdown_height, dt=config.dt, n_steps=config.n_steps)
+
+    polygon, mask = support_polygon(robot.foot_positions, robot.foot_yaws, robot.sole_half_extents, contact)
+
+    def fall_only(p, v):
+        return predict_fall(p, v, polygon, mask, robot.touchdown_height, dt=config.dt, n_steps=config.n_steps)
+
+    out = dict(pushes=count, pendulum_solves_per_push=n_solves, steps_per_solve=config.n_steps)
+    args = (jax.device_put(pos), jax.device_put(vel))
+    for name, fn in (("predict_fall_with_hull", fall_with_polygon), ("predict_fall_only", fall_only)):
+        f = jax.jit(jax.vmap(fn)).lower(*args).compile()
+        jax.block_until_ready(f(*args))
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(*args))
+            times.append(time.perf_counter() - t0)
+        t = statistics.median(times)
+        out[name] = dict(median_s=t, equivalent_pushes_per_s=count / t,
+                         ns_per_pendulum_step=1e9 * t / (len(vel) * config.n_steps))
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Output
+
+
+def _fmt_rate(x):
+    return f"{x:,.0f}" if x >= 100 else f"{x:,.2f}"
+
+
+def print_report(report: dict) -> None:
+    m = report["machine"]
+    header = (f"device: {m['device_kind']} ({m['platform']}, {m['device_count']} device(s)); CPU: {m['cpu_model']}, "
+              f"{m['cpus_usable']} usable of {m['cpu_count']} cores; jax {m['jax_version']}, numpy {m['numpy_version']}, "
+              f"python {m['python_version']}; load average {report['load_average_start']} -> {report['load_average_end']}")
+    np_full, np_lazy = report["numpy"]["full"], report["numpy"].get("lazy")
+    cols = ["implementation", "batch", "per-call batch", "calls", "median s", "pushes/s (median)", "pushes/s (best)",
+            "x NumPy loop", "x NumPy lazy", "compile s (cold)"]
+    rows = []
+    for r in report["jax"]:
+        comp = r["compile"]["total_s"] if r["compile"] else None
+        rows.append(["jit(vmap(plan_push))", f"{r['batch']:,}", f"{r['call_batch']:,}", str(r["calls"]),
+                     f"{r['median_s']:.3f}", _fmt_rate(r["pushes_per_s_median"]), _fmt_rate(r["pushes_per_s_best"]),
+                     f"{r['speedup_vs_numpy']:,.0f}x", f"{r['speedup_vs_numpy_lazy']:,.0f}x" if np_lazy else "-",
+                     f"{comp:.1f}" if comp is not None else "(same shape)"])
+    for label, b in (("NumPy loop (float64)", np_full), ("NumPy loop, lazy", np_lazy)):
+        if b:
+            rows.append([label, f"{b['pushes']}", "1", f"{b['pushes']}", f"{b['total_s']:.3f}",
+                         _fmt_rate(b["pushes_per_s"]), "-", "1x" if not b["lazy"] else "-", "1x" if b["lazy"] else "-", "-"])
+    try:
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(title="Planner tier: pushes planned per second (39 candidates)", caption=header)
+        for c in cols:
+            table.add_column(c, justify="left" if c == "implementation" else "right", no_wrap=c == "implementation")
+        for row in rows:
+            table.add_row(*row)
+        Console(width=170).print(table)
+    except ImportError:
+        widths = [max(len(c), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
+        print(header)
+        print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
+        for row in rows:
+            print("  ".join(v.ljust(w) for v, w in zip(row, widths)))
+    print(f"NumPy loop: {1e3 * np_full['per_push_s']:.1f} ms per push (full), "
+          f"{1e6 * np_full['seconds_per_pendulum_step']:.1f} us per pendulum step incl. overheads, "
+          f"{np_full['pendulum_steps_per_push']:.0f} pendulum steps per push (the kernel runs "
+          f"{report['kernel_pendulum_steps_per_push']})")
+    if np_lazy:
+        print(f"NumPy loop, lazy: {1e3 * np_lazy['per_push_s']:.1f} ms per push")
+    print("by process CPU time (less sensitive to other load): " + ", ".join(
+        f"batch {r['batch']:,}: {r['pushes_per_cpu_s_median']:,.0f} pushes/CPU-s = {r['speedup_vs_numpy_cpu_time']:,.0f}x"
+        for r in report["jax"]) + f"; NumPy loop {np_full['pushes'] / np_full['process_cpu_s']:.2f} pushes/CPU-s")
+    agree = report["numpy"]["agreement"]
+    print(f"agreement on {agree['pushes']} pushes: mismatches {agree['mismatches']}, "
+          f"max direction diff {agree['max_direction_diff_rad']:.2e} rad, max score diff {agree['max_score_diff']:.2e}")
+    if report.get("cached_compile"):
+        runs = report["cached_compile"]["runs"]
+        print("persistent cache compile (fresh processes, call batch "
+              f"{report['cached_compile']['call_batch']:,}): " + ", ".join(
+                  f"{r['process']} {r['total_s']:.2f} s (files {r['cache_files_before']}->{r['cache_files_after']})"
+                  for r in runs))
+    if report.get("profile"):
+        p = report["profile"]
+        print(f"profile ({p['pushes']} pushes x {p['pendulum_solves_per_push']} pendulums x {p['steps_per_solve']} steps): "
+              + "; ".join(f"{k}: {v['equivalent_pushes_per_s']:,.0f} pushes/s-equivalent, {v['ns_per_pendulum_step']:.1f} ns/step"
+                          for k, v in p.items() if isinstance(v, dict))
+              + f"; whole planner at that batch: {p['planner_pushes_per_s']:,.0f} pushes/s")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--batch", type=int, nargs="+", default=[1024, 4096, 16384], help="batch sizes (pushes)")
+    parser.add_argument("--max-call-batch", type=int, default=65536, help="most pushes per kernel call (chunking)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed passes per batch (median reported)")
+    parser.add_argument("--numpy-pushes", type=int, default=30, help="pushes timed with the NumPy loop")
+    parser.add_argument("--no-lazy", action="store_true", help="skip the lazy NumPy variant")
+    parser.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene TOML")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cache-dir", default=None, help="also measure compiles with this persistent cache")
+    parser.add_argument("--no-profile", action="store_true", help="skip the pendulum-only timing")
+    parser.add_argument("--profile-batch", type=int, default=1024, help="pushes in the pendulum-only timing")
+    parser.add_argument("--shard", action="store_true",
+                        help="split each call's batch over all local devices (on CPU with "
+                             "XLA_FLAGS=--xla_force_host_platform_device_count=<cores>)")
+    parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/planner-<platform>.json)")
+    parser.add_argument("--compile-probe", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--call-batch", type=int, default=1024, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.compile_probe:
+        _compile_probe(args)
+        return 0
+
+    load_start = os.getloadavg()
+    machine = machine_info()
+    objects, robot, config = load_scene_toml(args.scene)
+    n_total = max(max(args.batch), args.numpy_pushes, args.profile_batch)
+    pushes = make_pushes(n_total, args.seed)
+
+    kernels: dict = {}
+    jax_rows = []
+    sharding = batch_sharding(args.shard)
+    for batch in sorted(args.batch):
+        row = time_batch(kernels, objects, robot, config, pushes, batch, args.max_call_batch, args.repeats, sharding)
+        jax_rows.append(row)
+        print(f"batch {batch:,}: {row['pushes_per_s_median']:,.0f} pushes/s (median of {args.repeats})", flush=True)
+
+    # The kernel's results on the NumPy pushes, from the smallest compiled shape.
+    call = min(kernels)
+    jax_out = jax.device_get(kernels[call](_push(pushes, 0, min(args.numpy_pushes, call), call, sharding)))
+    falls = np.asarray(jax_out.trigger.falls[: args.numpy_pushes])
+    strategies = np.asarray(jax_out.plan.strategy[: args.numpy_pushes])[falls]
+    results, full = numpy_baseline(objects, robot, config, pushes, args.numpy_pushes, lazy=False)
+    numpy_report = dict(full=full, agreement=check_agreement(results, jax_out))
+    print(f"NumPy loop: {full['pushes_per_s']:.2f} pushes/s ({1e3 * full['per_push_s']:.0f} ms per push)", flush=True)
+    if not args.no_lazy:
+        _, lazy = numpy_baseline(objects, robot, config, pushes, args.numpy_pushes, lazy=True)
+        numpy_report["lazy"] = lazy
+    numpy_report["subset_mix"] = dict(
+        fall_fraction=float(falls.mean()),
+        strategies={numpy_planner.STRATEGY_LABELS[s]: int((strategies == s).sum()) for s in range(5)},
+    )
+    for row in jax_rows:
+        row["speedup_vs_numpy"] = row["pushes_per_s_median"] / full["pushes_per_s"]
+        row["speedup_vs_numpy_cpu_time"] = row["pushes_per_cpu_s_median"] / (full["pushes"] / full["process_cpu_s"])
+        if "lazy" in numpy_report:
+            row["speedup_vs_numpy_lazy"] = row["pushes_per_s_median"] / numpy_report["lazy"]["pushes_per_s"]
+
+    report = dict(
+        benchmark="planner",
+        command=" ".join([os.path.basename(sys.executable), "-m", "benchmarks.planner", *(argv or sys.argv[1:])]),
+        machine=machine,
+        load_average_start=[round(x, 2) for x in load_start],
+        config=dict(n_candidates=config.n_candidates, dt=config.dt, n_steps=config.n_steps,
+                    scene=str(args.scene), objects=objects.tolist(), seed=args.seed,
+                    pushes="direction U(-pi, pi), force U(100, 900) N, duration {50, 100, 200} ms, height 0.65 m"),
+        kernel_pendulum_steps_per_push=(6 + 2 * config.step_radii.shape[0] * config.step_angles.shape[0]) * config.n_steps,
+        timing=dict(headline="median of --repeats passes after one warm-up pass; best also given",
+                    repeats=args.repeats, results_left_on_device=True, sharded_over_local_devices=args.shard,
+                    compile="cold = trace + lower + compile in this process without a persistent cache"),
+        jax=jax_rows,
+        numpy=numpy_report,
+    )
+    if not args.no_profile:
+        prof = profile_pendulum(robot, config, pushes, args.profile_batch, args.repeats)
+        planner_row = next((r for r in jax_rows if r["batch"] == args.profile_batch), None)
+        if planner_row is None:
+            planner_row = time_batch(kernels, objects, robot, config, pushes, args.profile_batch,
+                                     args.max_call_batch, args.repeats, sharding)
+        prof["planner_pushes_per_s"] = planner_row["pushes_per_s_median"]
+        report["profile"] = prof
+    if args.cache_dir:
+        report["cached_compile"] = cached_compile(args, max(r["call_batch"] for r in jax_rows))
+    report["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+
+    out = pathlib.Path(args.out or ROOT / "benchmarks" / "results" / f"planner-{machine['platform']}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2, default=float) + "\n")
+    print_report(report)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
