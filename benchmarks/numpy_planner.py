@@ -575,7 +575,7 @@ def evaluate_candidates(com_pos, com_vel, centers, yaws, contact, robot: NumpyRo
                 # d(p_R - p_L): the right foot moving adds, the left foot moving subtracts.
                 displacement = np.concatenate([side * -(target - centers[swing]), np.zeros(1, dtype)])
                 dtheta = pinv @ displacement
-                duration = robot.lift_time + robot.landing_time + np.max(np.abs(dtheta) / robot.leg_velocity_limits)
+                duration = robot.lift_time + robot.landing_time + (15.0 / 8.0) * np.max(np.abs(dtheta) / robot.leg_velocity_limits)
                 complete = not (tipping.falls and tipping.time <= duration) and duration < horizon
                 allowed = allowable_step(
                     target, centers[stance], yaws[stance], swing, robot.leg_spread, robot.min_foot_gap

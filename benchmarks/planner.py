@@ -106,8 +106,8 @@ ASIMO_LIKE = dict(
     foot_yaws=[0.0, 0.0],
     foot_jacobian=_default_foot_jacobian(),
     leg_velocity_limits=np.full(12, 5.0),
-    lift_time=0.10,
-    landing_time=0.10,
+    lift_time=0.15,
+    landing_time=0.15,
     min_foot_gap=0.16,
 )
 

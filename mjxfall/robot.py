@@ -42,8 +42,8 @@ Spec schema (TOML; units m, s, rad, rad/s, N m)::
     [planner]
     leg_spread = 0.6             # m, maximum distance between sole centres
     touchdown_height = 0.35      # m, CoM height counted as landed
-    lift_time = 0.1              # s
-    landing_time = 0.1           # s
+    lift_time = 0.15             # s
+    landing_time = 0.15          # s
     min_foot_gap = 0.16          # m
     height = 1.3                 # m, optional: default measured from the model
 
@@ -149,8 +149,8 @@ def asimo_like_params() -> RobotParams:
         foot_yaws=f32([0.0, 0.0]),
         foot_jacobian=f32(_default_foot_jacobian()),
         leg_velocity_limits=f32(np.full(12, 5.0)),
-        lift_time=f32(0.10),
-        landing_time=f32(0.10),
+        lift_time=f32(0.15),
+        landing_time=f32(0.15),
         min_foot_gap=f32(0.16),
     )
 

@@ -45,7 +45,7 @@ SCENES = dict(figure1=FIGURE1, random=RANDOM, ring=RING)
 PUSHES = [
     ("figure1", 103.8, 529.4, 0.05),  # no fall trigger
     ("figure1", 166.2, 454.7, 0.20),  # steady, NA is safe
-    ("figure1", -34.9, 323.1, 0.20),  # steady, NA unsafe, lifting the right leg is safe
+    ("figure1", -40.0, 300.0, 0.20),  # steady, NA unsafe, lifting the right leg is safe
     ("figure1", -61.3, 775.7, 0.05),  # a step
     ("figure1", -16.7, 879.2, 0.10),  # a step, still unsafe: partial shaping
     ("random", -10.1, 136.8, 0.20),  # lift the left leg

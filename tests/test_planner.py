@@ -57,8 +57,8 @@ def mild():
 
 @pytest.fixture(scope="module")
 def hard():
-    """A 450 N forward push: no step catches this fall."""
-    trig = _trigger(forward_push(450.0))
+    """A 350 N forward push: no step catches this fall, but steps turn it by up to about 30 deg."""
+    trig = _trigger(forward_push(350.0))
     assert bool(trig.falls)
     free = host(_plan(trig.state, jnp.zeros((N_OBJECTS, 3)), trig.steady))
     assert not np.any(free.candidates.valid & ~free.candidates.falls)

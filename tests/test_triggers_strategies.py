@@ -81,7 +81,7 @@ def test_damped_pinv_and_step_time_match_numpy():
     vmax = np.asarray(ROBOT.leg_velocity_limits, np.float64)
     for dp in RNG.uniform(-0.4, 0.4, size=(8, 2)):
         dtheta = np.linalg.pinv(J) @ np.array([dp[0], dp[1], 0.0])
-        expected = float(ROBOT.lift_time + ROBOT.landing_time) + np.max(np.abs(dtheta) / vmax)
+        expected = float(ROBOT.lift_time + ROBOT.landing_time) + 15.0 / 8.0 * np.max(np.abs(dtheta) / vmax)
         got = float(step_time(jnp.asarray(dp, jnp.float32), ROBOT.foot_jacobian, ROBOT.leg_velocity_limits,
                               ROBOT.lift_time, ROBOT.landing_time, damping=1e-4))
         assert got == pytest.approx(expected, rel=1e-3)

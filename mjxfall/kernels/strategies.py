@@ -71,12 +71,21 @@ def step_targets(stance_center, stance_yaw, radii, angles):
     return stance_center + jnp.stack([r * jnp.cos(a), r * jnp.sin(a)], axis=-1)
 
 
+#: Peak over mean speed of the minimum-jerk (quintic) move the stepping
+#: controller executes: ds/du = 30 u^2 (1 - u)^2 peaks at 15/8 at u = 1/2.
+QUINTIC_PEAK_FACTOR = 15.0 / 8.0
+
+
 def step_time(displacement, foot_jacobian, velocity_limits, lift_time, landing_time, damping=1e-2):
     """Time to move the swing foot by ``displacement``, lift and landing included.
 
     The joint motion is the minimum-norm solution of the foot-to-foot
-    Jacobian, dtheta = J_RL# dp; the slowest joint at its speed limit sets the
-    move time: max_i |dtheta_i| / thetadot_max_i.
+    Jacobian, dtheta = J_RL# dp. The move follows a quintic (minimum-jerk)
+    profile, whose peak speed is 15/8 of its mean, so the slowest joint
+    reaches its speed limit at mid-move when the move takes
+    (15/8) max_i |dtheta_i| / thetadot_max_i. Timing the move at the mean
+    speed instead would ask the joints for 1.9x their limits and the foot
+    lands short.
 
     Args:
       displacement: (3,) or (2,) change of the right-minus-left sole offset, m.
@@ -89,7 +98,7 @@ def step_time(displacement, foot_jacobian, velocity_limits, lift_time, landing_t
     """
     dp = jnp.zeros(3, foot_jacobian.dtype).at[: displacement.shape[0]].set(displacement)
     dtheta = damped_pinv(foot_jacobian, damping) @ dp
-    return lift_time + landing_time + jnp.max(jnp.abs(dtheta) / velocity_limits)
+    return lift_time + landing_time + QUINTIC_PEAK_FACTOR * jnp.max(jnp.abs(dtheta) / velocity_limits)
 
 
 def allowable_step(target, stance_center, stance_yaw, swing, leg_spread, min_foot_gap):
@@ -116,4 +125,4 @@ def allowable_step(target, stance_center, stance_yaw, swing, leg_spread, min_foo
     return reachable & (side * lateral >= min_foot_gap)
 
 
-__all__ = ["LEFT", "RIGHT", "Strategy", "allowable_step", "damped_pinv", "step_targets", "step_time"]
+__all__ = ["LEFT", "QUINTIC_PEAK_FACTOR", "RIGHT", "Strategy", "allowable_step", "damped_pinv", "step_targets", "step_time"]
