@@ -14,13 +14,19 @@ program.
 
 from __future__ import annotations
 
-from typing import Optional, Sequence
+import os
+import pathlib
+from typing import Callable, Optional, Sequence
 
 import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 BATCH_AXIS = "batch"
+#: Share of a device's memory a chunk may plan to use; XLA needs headroom.
+MEMORY_FRACTION = 0.5
+#: Environment variable that moves the persistent compilation cache.
+CACHE_ENV = "MJXFALL_CACHE_DIR"
 
 
 def local_devices(count: Optional[int] = None) -> list:
@@ -67,4 +73,93 @@ def shard_batch(tree, devices: Optional[Sequence] = None):
     return jax.device_put(tree, batch_sharding(devices))
 
 
-__all__ = ["batch_sharding", "chunk_multiple", "local_devices", "shard_batch"]
+def device_memory_bytes(device=None) -> int:
+    """Memory one device offers a chunk, bytes.
+
+    An accelerator's ``bytes_limit`` from ``memory_stats()``; on the CPU
+    (which has no such stats) the host's physical memory divided among the
+    local CPU devices.
+    """
+    device = jax.local_devices()[0] if device is None else device
+    stats = device.memory_stats() if hasattr(device, "memory_stats") else None
+    if stats and stats.get("bytes_limit"):
+        return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0))
+    physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    return int(physical // max(1, len(jax.local_devices())))
+
+
+def bytes_per_env(make_compiled: Callable[[int], object], probe_batch: int = 8) -> float:
+    """Device memory one environment of a jitted, vmapped kernel needs, bytes.
+
+    Compiles the kernel at ``probe_batch`` and at twice that (no run) and
+    takes the slope of XLA's own memory analysis (arguments, outputs and
+    temporaries), so what does not scale with the batch (the model) is left
+    out.
+
+    Args:
+      make_compiled: batch size -> ``jax.jit(f).lower(...).compile()``.
+      probe_batch: the smaller probe size.
+    """
+
+    def total(batch):
+        m = make_compiled(batch).memory_analysis()
+        return m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes - m.alias_size_in_bytes
+
+    small, large = total(probe_batch), total(2 * probe_batch)
+    return max(float(large - small) / probe_batch, 1.0)
+
+
+def auto_chunk_size(per_env_bytes: float, devices: Optional[Sequence] = None, max_chunk: int = 1 << 20,
+                    fraction: float = MEMORY_FRACTION) -> int:
+    """The largest chunk that fits every device: a power of two times the device count.
+
+    Args:
+      per_env_bytes: from :func:`bytes_per_env`.
+      devices: the devices the chunk is split over (default all local).
+      max_chunk: upper bound, environments.
+      fraction: share of each device's free memory to use.
+
+    Returns:
+      Chunk size in environments, at least the device count.
+    """
+    devices = local_devices() if devices is None else list(devices)
+    per_device = min(device_memory_bytes(d) for d in devices) * fraction / per_env_bytes
+    per_device = max(1, min(int(per_device), max(1, max_chunk // len(devices))))
+    return (1 << (per_device.bit_length() - 1)) * len(devices)
+
+
+def default_cache_dir() -> pathlib.Path:
+    """``$MJXFALL_CACHE_DIR``, else ``$XDG_CACHE_HOME/mjxfall/jax``, else ``~/.cache/mjxfall/jax``."""
+    if os.environ.get(CACHE_ENV):
+        return pathlib.Path(os.environ[CACHE_ENV])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return pathlib.Path(base) / "mjxfall" / "jax"
+
+
+def enable_compilation_cache(path: Optional[os.PathLike] = None) -> pathlib.Path:
+    """Turn on JAX's persistent compilation cache (every program, however fast it compiled).
+
+    A second sweep of the same shapes then loads its programs instead of
+    compiling them: seconds instead of minutes for the MJX passes. Respects a
+    cache directory already configured (``JAX_COMPILATION_CACHE_DIR``).
+    """
+    configured = jax.config.jax_compilation_cache_dir
+    target = pathlib.Path(configured) if configured and path is None else pathlib.Path(path or default_cache_dir())
+    target.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(target))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return target
+
+
+__all__ = [
+    "auto_chunk_size",
+    "batch_sharding",
+    "bytes_per_env",
+    "chunk_multiple",
+    "default_cache_dir",
+    "device_memory_bytes",
+    "enable_compilation_cache",
+    "local_devices",
+    "shard_batch",
+]

@@ -1,0 +1,110 @@
+"""Device placement, chunk sizing and the compilation cache (mjxfall.sweep.devices).
+
+Several devices are real here: a subprocess starts JAX with four CPU host
+devices (``XLA_FLAGS=--xla_force_host_platform_device_count=4``, which must
+be set before JAX starts) and checks that the plan kernel, sharded over all
+four, gives bit-identical plans to one device.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxfall.sweep import devices
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+SHARDED_SCRIPT = textwrap.dedent(
+    """
+    import jax, jax.numpy as jnp, numpy as np
+    from mjxfall.kernels.planner import default_planner_config
+    from mjxfall.kernels.push import Push, plan_push
+    from mjxfall.robot import asimo_like_params
+    from mjxfall.sweep import devices
+
+    assert len(jax.local_devices()) == 4, jax.local_devices()
+    robot, config = asimo_like_params(), default_planner_config()
+    kernel = jax.jit(jax.vmap(lambda p, o: plan_push(p, o, robot, config)))
+    B = 8
+    rng = np.random.default_rng(3)
+    push = Push(direction=jnp.asarray(rng.uniform(-np.pi, np.pi, B), jnp.float32),
+                force=jnp.asarray(rng.uniform(200, 700, B), jnp.float32),
+                duration=jnp.full(B, 0.1, jnp.float32), height=jnp.full(B, 0.65, jnp.float32))
+    objects = jnp.broadcast_to(jnp.asarray([[0.9, 0.2, 0.3], [-0.5, 1.0, 0.2]], jnp.float32), (B, 2, 3))
+    one = jax.device_get(kernel(*devices.shard_batch((push, objects), devices.local_devices(1))))
+    args = devices.shard_batch((push, objects))
+    assert len(args[0].force.sharding.device_set) == 4
+    out = kernel(*args)
+    assert len(out.plan.strategy.sharding.device_set) == 4
+    four = jax.device_get(out)
+    for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(four)):
+        np.testing.assert_array_equal(a, b)
+    print("identical", int(np.asarray(one.plan.strategy).sum()))
+    """
+)
+
+
+def test_four_host_devices_give_identical_plans():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    done = subprocess.run([sys.executable, "-c", SHARDED_SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "identical" in done.stdout
+
+
+def test_shard_batch_rejects_a_batch_not_divisible_by_the_devices():
+    cpu = jax.local_devices()[0]
+    with pytest.raises(ValueError, match="not a multiple of the 2 devices"):
+        devices.shard_batch(jnp.zeros((3, 2)), [cpu, cpu])
+    with pytest.raises(ValueError, match="devices: asked for"):
+        devices.local_devices(len(jax.local_devices()) + 1)
+
+
+def test_bytes_per_env_is_the_slope_of_xla_memory():
+    """(16, 16) float32 in and out per env: at least 2 KiB each, and the slope is exact for a batch-linear program."""
+    kernel = jax.jit(jax.vmap(lambda x: jnp.sin(x) @ x.T))
+    per_env = devices.bytes_per_env(lambda b: kernel.lower(jnp.ones((b, 16, 16), jnp.float32)).compile())
+    assert 2 * 16 * 16 * 4 <= per_env <= 8 * 16 * 16 * 4
+
+
+def test_auto_chunk_size_fits_memory_and_is_a_power_of_two_per_device():
+    free = devices.device_memory_bytes()
+    per_env = free / 1000.0  # so 1000 environments would fill the device
+    chunk = devices.auto_chunk_size(per_env, fraction=0.5)
+    n = devices.chunk_multiple()
+    per_device = chunk // n
+    assert chunk % n == 0 and per_device & (per_device - 1) == 0
+    assert 256 <= per_device <= 500  # the largest power of two <= 500
+    assert devices.auto_chunk_size(1.0, max_chunk=4096) == 4096
+    assert devices.auto_chunk_size(free * 10.0) == n  # never below one env per device
+
+
+def test_compilation_cache_is_on_in_the_user_cache_folder(tmp_path):
+    """A fresh process (the cache is set up once per process): the folder fills on the first compile."""
+    script = textwrap.dedent(
+        """
+        import jax, jax.numpy as jnp
+        from mjxfall.sweep import devices
+        target = devices.enable_compilation_cache()
+        jax.jit(lambda x: jnp.cos(x) * 3.25 + 0.5)(jnp.arange(7.0)).block_until_ready()
+        print(target)
+        """
+    )
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env.update(XDG_CACHE_HOME=str(tmp_path / "xdg"), JAX_PLATFORMS="cpu")
+    env.pop(devices.CACHE_ENV, None)
+    done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    target = tmp_path / "xdg" / "mjxfall" / "jax"
+    assert done.stdout.strip() == str(target)
+    assert any(target.iterdir())
