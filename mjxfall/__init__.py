@@ -6,6 +6,17 @@ The public kernels are pure JAX functions of one scenario; batch them with
 
 from mjxfall.kernels.angles import angular_distance, safe_norm, wrap_angle
 from mjxfall.kernels.geometry import BlockedArcs, SafeRegions, blocked_arcs, safe_fall_regions
+from mjxfall.kernels.inertia import (
+    DesiredInertia,
+    crb_inertia,
+    desired_inertia,
+    fall_rotation_axis,
+    inertia_constraint_matrix,
+    inertia_to_vec,
+    parallel_axis,
+    shaping_velocity,
+    vec_to_inertia,
+)
 from mjxfall.kernels.pendulum import FallPrediction, predict_fall
 from mjxfall.kernels.planner import (
     Candidates,
@@ -38,6 +49,7 @@ __all__ = [
     "BlockedArcs",
     "BoundaryPoint",
     "Candidates",
+    "DesiredInertia",
     "FallPrediction",
     "Plan",
     "PlannerConfig",
@@ -55,15 +67,21 @@ __all__ = [
     "capture_point",
     "collinearity_residual",
     "control_trigger",
+    "crb_inertia",
     "damped_pinv",
     "default_planner_config",
+    "desired_inertia",
     "evaluate_candidates",
+    "fall_rotation_axis",
     "fall_trigger",
     "first_control_trigger",
     "impulse_push_state",
+    "inertia_constraint_matrix",
+    "inertia_to_vec",
     "make_planner_config",
     "nearest_boundary_point",
     "nearest_safe_bisector",
+    "parallel_axis",
     "plan_fall",
     "plan_push",
     "polygon_signed_distance",
@@ -71,10 +89,12 @@ __all__ = [
     "safe_fall_regions",
     "safe_norm",
     "score_directions",
+    "shaping_velocity",
     "sole_corners",
     "step_targets",
     "step_time",
     "support_polygon",
     "to_control_trigger",
+    "vec_to_inertia",
     "wrap_angle",
 ]

@@ -9,14 +9,16 @@ Measured (CPU, float32 MJX, 5 ms Euler; ``pytest -s`` prints them):
   No Action from the latched state (envs 0 and 3): touchdown 1.045 / 1.460 s
     in both passes (0 ms apart), directions 0.00 / 169.95 deg vs -0.00 /
     169.96 deg; the object hit is kept.
-  Hand-built lift of the left leg (5 cm in lift_time 0.1 s) while tipping
+  Hand-built lift of the left leg (5 cm in lift_time 0.15 s) while tipping
     forward: the sole centre peaks 5.3 cm above the floor.
   Hand-built step of the right foot 0.25 m forward in 0.4 s while tipping
     forward: lands 2.1 cm from the target (x-y), 4.6 mm into the floor, peak
     clearance 6.1 cm, stance sole drift 1.2 cm.
   The planner's own step (env 0, object ahead: STEP_LEFT, switch time
-    0.219 s): at 0.219 s the sole is 13 cm from its target and 2.7 cm up:
-    the planner's step times are too short for this robot's execution.
+    0.358 s: lift 0.15 + move at the quintic's peak joint speed + landing
+    0.15): at 0.358 s the sole is down (2 mm up), 6.3 cm from its target;
+    the fall is caught, nothing is hit: rescued. (With the move timed at the
+    mean joint speed, 0.219 s, it was 13 cm off and 2.7 cm up.)
   Motors off before touchdown in every fall; max |ctrl| after off = 0.
 """
 
@@ -57,6 +59,7 @@ STEP_DURATION = 0.4  # s, the hand-built step
 STEP_RADIUS = 0.25  # m, forward of the swing sole's latched position
 LIFT_CLEAR = 0.02  # m, the lifted sole centre must rise at least this far above the floor
 LANDING_TOL = 0.05  # m, landed sole centre (x-y) to the target
+PLANNER_LANDING_TOL = 0.10  # m, the same for the planner's own step, at its switch time
 FLOOR_TOL = 0.012  # m, landed sole centre height
 TD_TOL = 0.020  # s, No Action pass 2 vs pass 1
 DIR_TOL = math.radians(2.0)
@@ -195,11 +198,10 @@ def test_planner_plans_are_executed(validation, robot):
         if s in (Strategy.LIFT_LEFT, Strategy.LIFT_RIGHT):
             assert res.swing_max_height[e] > LIFT_CLEAR
         if s in (Strategy.STEP_LEFT, Strategy.STEP_RIGHT):
-            # It left the floor. Where it is at the planner's switch time is
-            # measured, not asserted: the planner's 0.22 s steps are too short
-            # for this robot (see the module docstring).
+            # It leaves the floor and, at the planner's switch time, is down near its target.
             assert res.swing_max_height[e] > LIFT_CLEAR
             miss = np.linalg.norm(res.landing_pos[e, :2] - plan.step_target[e])
+            assert miss < PLANNER_LANDING_TOL and abs(res.landing_pos[e, 2] - robot.floor_z) < FLOOR_TOL
             print(f"  planner step: at its switch time {miss * 100:.1f} cm from the target (x-y), "
                   f"{(res.landing_pos[e, 2] - robot.floor_z) * 100:.1f} cm above the floor")
 
@@ -212,8 +214,11 @@ def test_validate_outputs_are_finite_and_flags_consistent(validation):
         assert np.isfinite(o.touchdown_time[o.fell]).all()
     assert np.isfinite(v.plan.predicted_direction).all() and np.isfinite(v.plan.predicted_time).all()
     assert np.isfinite(v.pass2.final_qpos).all()
-    np.testing.assert_array_equal(v.rescued, b.hit & c.safe)
-    np.testing.assert_array_equal(v.harmed, b.safe & c.hit)
+    harmless = lambda o: ~o.hit & (o.status != Status.DIVERGED)  # noqa: E731
+    np.testing.assert_array_equal(v.rescued, b.hit & harmless(c))
+    np.testing.assert_array_equal(v.harmed, harmless(b) & c.hit)
+    # The object ahead: the baseline hits it, the planner's step misses it (a caught fall counts).
+    assert b.hit[ENV_OBJECT] and not c.hit[ENV_OBJECT] and v.rescued[ENV_OBJECT]
     np.testing.assert_array_equal(v.unavoidable, v.plan.unavoidable & v.control_triggered)
     both = np.isfinite(v.plan.predicted_direction) & np.isfinite(c.actual_direction)
     assert np.isfinite(v.prediction_error[both]).all() and np.isnan(v.prediction_error[~both]).all()
@@ -229,3 +234,39 @@ def test_validate_outputs_are_finite_and_flags_consistent(validation):
 def test_pass2_compiled_once(validation, hand):
     """validate()'s pass 2 (a planner Plan) and the hand-built ExecutionPlans share one program."""
     assert V.TRACE_COUNT == 1
+
+
+# -------------------------------------------------------------------- oracle
+
+
+@pytest.fixture(scope="module")
+def oracle_result(mx, robot, pushes, objects, config, validation):
+    from mjxfall.sim.oracle import oracle
+
+    chosen = sorted({int(c) for c in validation.plan.chosen})
+    rows = sorted({0, 1, 2, *chosen})
+    val = jax.tree.map(jnp.asarray, validation)
+    return oracle(mx, robot, pushes, objects, val, config, default_planner_config(), candidates=rows), rows
+
+
+def test_oracle_no_action_is_the_baseline_and_best_is_consistent(oracle_result, validation):
+    """The oracle's No Action row is pass 1; the best is harmless whenever any candidate is; it scores lowest."""
+    o, rows = oracle_result
+    v = validation
+    trig = v.control_triggered
+    np.testing.assert_array_equal(o.candidate_hit[trig, 0], v.baseline.hit[trig])
+    d = o.candidate_direction[trig, 0] - v.baseline.actual_direction[trig]
+    assert np.all(np.abs((d + np.pi) % (2 * np.pi) - np.pi) < DIR_TOL)
+    assert o.candidate_hit[ENV_OBJECT, 0]  # the object ahead is hit without a controller
+    not_run = np.setdiff1d(np.arange(o.candidate_valid.shape[1]), rows)
+    assert not o.candidate_valid[:, not_run].any()
+    for e in np.flatnonzero(trig):
+        k = int(o.best[e])
+        assert o.candidate_valid[e, k]
+        assert o.best_safe[e] == o.any_safe[e] == o.candidate_harmless[e].any()
+        pool = o.candidate_harmless[e] if o.any_safe[e] else o.candidate_valid[e]
+        assert o.candidate_score[e, k] <= o.candidate_score[e, pool].min()
+        assert o.best_strategy[e] == v.plan.candidates.strategy[e, k]
+        assert o.planner_choice_safe[e] == o.candidate_harmless[e, int(v.plan.chosen[e])]
+        print(f"env {e}: best {Strategy(int(o.best_strategy[e])).name} (row {k}), any harmless {o.any_safe[e]}, "
+              f"planner's choice harmless {o.planner_choice_safe[e]}")

@@ -442,6 +442,11 @@ class Outcome:
     safe: jax.Array
 
 
+def harmless(outcome: Outcome) -> jax.Array:
+    """No object hit and no divergence: a safe fall, or no fall at all (bool, batch shape)."""
+    return ~outcome.hit & (outcome.status != Status.DIVERGED)
+
+
 def finish_outcome(mon: Monitor, com_at_control, controlled, horizon) -> Outcome:
     """The Outcome from a final Monitor.
 
