@@ -1,4 +1,4 @@
-# Two entry points: `make demo` (the main job on the bundled scene) and `make test`.
+# Two entry points: `make demo` (the main job: a sweep and its report) and `make test`.
 # Each creates .venv and installs the package on first use; later runs reuse it.
 PYTHON ?= python3
 VENV := .venv
@@ -13,9 +13,12 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
 
+# The demo shares the tests' compile cache (same shapes: tests/test_validate.py).
+demo: export MJXFALL_CACHE_DIR := $(CURDIR)/.cache/jax
 demo: $(STAMP)
 	$(VENV)/bin/mjxfall scene sweeps/figure1_scene.toml --out out/figure1_scene.png
-	$(VENV)/bin/mjxfall plan --scene sweeps/figure1_scene.toml --direction 0 --force 450 --out out/plan_forward_450N.png
+	$(VENV)/bin/mjxfall sweep sweeps/quick.toml --out out/quick
+	$(VENV)/bin/mjxfall report out/quick --out out/quick_report
 
 test: $(STAMP)
 	$(PY) -m pytest -q

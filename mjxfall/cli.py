@@ -1,4 +1,4 @@
-"""The command line: ``mjxfall scene``, and more as the layers land.
+"""The command line: ``mjxfall scene``, ``plan``, ``sweep`` and ``report``.
 
 Every user error ends in one line on stderr (``error: <file>: <field>: ...``)
 and exit code 2; no partial output is left behind.
@@ -13,6 +13,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from mjxfall.store import StoreError
 from mjxfall.sweep.config import ConfigError
 
 app = typer.Typer(
@@ -178,6 +179,106 @@ def plan(
     console.print(f"picture: {out}")
 
 
+@app.command()
+def sweep(
+    config_file: Annotated[pathlib.Path, typer.Argument(help="Sweep TOML file (see sweeps/quick.toml).")],
+    out: Annotated[pathlib.Path, typer.Option("--out", "-o", help="Dataset folder (hive-partitioned Parquet).")],
+    tier: Annotated[
+        Optional[str], typer.Option(help="plan | validate | oracle (default: the file's [sweep] tier).")
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Start over: delete the dataset in --out first.")] = False,
+    backend: Annotated[str, typer.Option(help="local | ray (Ray tasks; pip install 'mjxfall[ray]').")] = "local",
+    ray_address: Annotated[
+        Optional[str], typer.Option(help="Ray cluster address (default: start a local one).")
+    ] = None,
+    ray_cpus: Annotated[Optional[int], typer.Option(help="CPUs of a local Ray cluster.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Run a grid of pushes into a Parquet dataset; resumes an interrupted run by default."""
+    from rich.console import Console
+
+    from mjxfall import store
+    from mjxfall.sweep.backends import BACKENDS, run_sweep
+    from mjxfall.sweep.sweep_config import load_sweep
+
+    if backend not in BACKENDS:
+        raise UserError(f"--backend: must be one of {', '.join(BACKENDS)} (got {backend!r})")
+    if ray_cpus is not None and ray_cpus < 1:
+        raise UserError(f"--ray-cpus: must be >= 1 (got {ray_cpus})")
+    if backend == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise UserError("--backend ray: Ray is not installed (pip install 'mjxfall[ray]')")
+    config = load_sweep(config_file, tier)
+    if config.tier == "oracle":
+        from mjxfall.sweep.runner import oracle_available
+
+        if not oracle_available():
+            raise UserError("--tier oracle: mjxfall.sim.oracle is not available in this installation")
+    from mjxfall.sweep.devices import chunk_multiple
+
+    ndev = chunk_multiple()
+    if config.chunk_size % ndev:
+        raise UserError(
+            f"{config_file}: sweep.chunk_size: {config.chunk_size} is not a multiple of the {ndev} local devices"
+        )
+    try:
+        state = store.check_out_dir(out, config, force)
+    except store.StoreError as exc:
+        raise UserError(str(exc)) from None
+    console = Console(stderr=True)
+    if state == "resume":
+        console.print(f"resuming the sweep in {out} (config sha256 {config.sha256[:12]})")
+    stats = run_sweep(config, out, force=force, backend=backend, progress=not quiet, console=console,
+                      ray_address=ray_address, ray_num_cpus=ray_cpus)
+    _print_sweep_summary(config, out, stats)
+
+
+def _print_sweep_summary(config, out: pathlib.Path, stats) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from mjxfall import store
+    from mjxfall.report.tables import COUNT_LABELS, outcome_counts
+
+    console = Console()
+    frame = store.read_dataset(out)
+    counts = outcome_counts(frame)
+    table = Table(title=f"sweep '{config.name}', {config.tier} tier: {len(frame)} pushes")
+    table.add_column("outcome")
+    table.add_column("pushes", justify="right")
+    for key, value in counts.items():
+        table.add_row(COUNT_LABELS.get(key, key), str(value))
+    console.print(table)
+    rate = f"{stats.rate:,.1f} pushes/s" if stats.rate else "n/a (every shard compiled)"
+    console.print(
+        f"shards: {stats.ran_shards} run, {stats.skipped_shards} already done (of {stats.total_shards}); "
+        f"compile about {stats.compile_s:.1f} s; throughput {rate}; wall {stats.wall_s:.1f} s"
+    )
+    console.print(f"dataset: {out}/ ({len(store.shard_files(out))} Parquet files, manifest {out / store.MANIFEST})")
+
+
+@app.command()
+def report(
+    results: Annotated[pathlib.Path, typer.Argument(help="Dataset folder written by mjxfall sweep.")],
+    out: Annotated[pathlib.Path, typer.Option("--out", "-o", help="Report folder (report.html, report.md, PNGs).")],
+    filmstrip: Annotated[
+        bool, typer.Option("--filmstrip/--no-filmstrip", help="Render a MuJoCo filmstrip of one push (needs GL).")
+    ] = True,
+    title: Annotated[Optional[str], typer.Option(help="Report title.")] = None,
+) -> None:
+    """Robustness report: polar success maps, strategy and prediction-error maps, tables (HTML + Markdown)."""
+    from mjxfall.report.build import ReportError, build_report
+
+    try:
+        paths = build_report(results, out, filmstrip=filmstrip, title=title)
+    except ReportError as exc:
+        raise UserError(str(exc)) from None
+    typer.echo(f"report: {paths['report.html']} (self-contained) and {paths['report.md']} "
+               f"({len(paths) - 2} PNGs beside it)")
+
+
 def load_scene_or_fail(path: pathlib.Path):
     from mjxfall.sweep.config import load_scene
 
@@ -189,7 +290,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     command = typer.main.get_command(app)
     try:
         command.main(args=argv, prog_name="mjxfall", standalone_mode=False)
-    except (ConfigError, UserError) as exc:
+    except (ConfigError, UserError, StoreError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except (typer.Abort, KeyboardInterrupt):

@@ -2,8 +2,8 @@
 
 Several devices are real here: a subprocess starts JAX with four CPU host
 devices (``XLA_FLAGS=--xla_force_host_platform_device_count=4``, which must
-be set before JAX starts) and checks that the plan kernel, sharded over all
-four, gives bit-identical plans to one device.
+be set before JAX starts) and runs a plan-tier sweep whose chunks are split
+over all four; its dataset equals the single-device one, row for row.
 """
 
 from __future__ import annotations
@@ -16,49 +16,47 @@ import textwrap
 
 import jax
 import jax.numpy as jnp
-import numpy as np
+import pandas as pd
 import pytest
 
 from mjxfall.sweep import devices
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
-SHARDED_SCRIPT = textwrap.dedent(
+SHARDED_SWEEP = textwrap.dedent(
     """
-    import jax, jax.numpy as jnp, numpy as np
-    from mjxfall.kernels.planner import default_planner_config
-    from mjxfall.kernels.push import Push, plan_push
-    from mjxfall.robot import asimo_like_params
+    import sys
+    import jax
+    from mjxfall.cli import main
     from mjxfall.sweep import devices
-
     assert len(jax.local_devices()) == 4, jax.local_devices()
-    robot, config = asimo_like_params(), default_planner_config()
-    kernel = jax.jit(jax.vmap(lambda p, o: plan_push(p, o, robot, config)))
-    B = 8
-    rng = np.random.default_rng(3)
-    push = Push(direction=jnp.asarray(rng.uniform(-np.pi, np.pi, B), jnp.float32),
-                force=jnp.asarray(rng.uniform(200, 700, B), jnp.float32),
-                duration=jnp.full(B, 0.1, jnp.float32), height=jnp.full(B, 0.65, jnp.float32))
-    objects = jnp.broadcast_to(jnp.asarray([[0.9, 0.2, 0.3], [-0.5, 1.0, 0.2]], jnp.float32), (B, 2, 3))
-    one = jax.device_get(kernel(*devices.shard_batch((push, objects), devices.local_devices(1))))
-    args = devices.shard_batch((push, objects))
-    assert len(args[0].force.sharding.device_set) == 4
-    out = kernel(*args)
-    assert len(out.plan.strategy.sharding.device_set) == 4
-    four = jax.device_get(out)
-    for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(four)):
-        np.testing.assert_array_equal(a, b)
-    print("identical", int(np.asarray(one.plan.strategy).sum()))
+    # The chunk's arrays really are split four ways.
+    x = devices.shard_batch(jax.numpy.zeros((8, 3)))
+    assert len(x.sharding.device_set) == 4
+    sys.exit(main(sys.argv[1:]))
     """
 )
 
 
-def test_four_host_devices_give_identical_plans():
+def test_sweep_over_four_host_devices_equals_one_device(tmp_path):
+    """The plan tier of tests/test_sweep_cli.py's config, chunks split over 4 CPU devices: the same dataset."""
+    from mjxfall import store
+    from mjxfall.cli import main
+    from tests.test_sweep_cli import PLAN_TOML
+
+    config = tmp_path / "plan.toml"
+    config.write_text(PLAN_TOML)
+    one, four = tmp_path / "one", tmp_path / "four"
+    assert main(["sweep", str(config), "--out", str(one), "--quiet"]) == 0
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
-    done = subprocess.run([sys.executable, "-c", SHARDED_SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=600)
+    done = subprocess.run([sys.executable, "-c", SHARDED_SWEEP, "sweep", str(config), "--out", str(four), "--quiet"],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "identical" in done.stdout
+    a, b = store.read_dataset(one), store.read_dataset(four)
+    assert len(a) == 12
+    pd.testing.assert_frame_equal(a, b)
+    assert store.shard_metadata(store.shard_files(four)[0])["device"]["count"] == 4
+    assert store.shard_metadata(store.shard_files(one)[0])["device"]["count"] == 1
 
 
 def test_shard_batch_rejects_a_batch_not_divisible_by_the_devices():

@@ -215,3 +215,166 @@ def save_figure(fig, path) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=130, format="png")
     plt.close(fig)
+
+
+# --------------------------------------------------------------------------
+# Sweep maps (the report): angle = push direction, radius = push force.
+
+#: Colours of the outcome classes of the polar maps.
+OUTCOME_COLOURS = {
+    "safe": "#2e9e44",
+    "hit": "#c0392b",
+    "no fall": "#9db4c8",
+    "diverged": "#111111",
+    "unavoidable": "#7b3f9e",
+    "predicted safe": "#2e9e44",
+    "predicted unsafe": "#c0392b",
+}
+#: Colours of the strategies (labels of mjxfall.kernels.strategies.Strategy).
+STRATEGY_COLOURS = {"NA": "#7f7f7f", "LL": "#1f77b4", "LR": "#17becf", "TS-L": "#ff7f0e", "TS-R": "#d62728",
+                    "no fall": "#dde6ee"}
+
+
+def _edges(centres, lo=None, hi=None):
+    c = np.asarray(centres, float)
+    if len(c) == 1:
+        half = 0.5 if lo is None else max(c[0] - lo, 1e-3)
+        return np.array([c[0] - half, c[0] + half])
+    mid = 0.5 * (c[1:] + c[:-1])
+    first = c[0] - (mid[0] - c[0]) if lo is None else lo
+    last = c[-1] + (c[-1] - mid[-1]) if hi is None else hi
+    return np.concatenate([[first], mid, [last]])
+
+
+def polar_bins(direction_deg, force_n, max_bins=72):
+    """Bin centres and edges for the polar maps: the grid values themselves, or uniform bins if too many.
+
+    Returns:
+      (direction edges rad (D+1,), force edges N (F+1,), direction index (P,), force index (P,)).
+    """
+    d = np.mod(np.asarray(direction_deg, float), 360.0)
+    f = np.asarray(force_n, float)
+    ud = np.unique(np.round(d, 6))
+    if len(ud) <= max_bins:
+        d_edges = _edges(ud)
+        if len(ud) > 1:  # close the circle: the gap from the last direction round to the first is split evenly
+            gap = (ud[0] + 360.0 - ud[-1]) / 2.0
+            d_edges[0], d_edges[-1] = ud[0] - gap, ud[-1] + gap
+        else:
+            d_edges = np.array([ud[0] - 180.0, ud[0] + 180.0])
+        di = np.searchsorted(ud, np.round(d, 6))
+    else:
+        d_edges = np.linspace(0.0, 360.0, 37)
+        di = np.clip(np.searchsorted(d_edges, d, side="right") - 1, 0, 35)
+    uf = np.unique(np.round(f, 6))
+    if len(uf) <= max_bins:
+        f_edges = _edges(uf, lo=max(0.0, uf[0] - (uf[1] - uf[0]) / 2 if len(uf) > 1 else uf[0] * 0.5))
+        fi = np.searchsorted(uf, np.round(f, 6))
+    else:
+        f_edges = np.quantile(f, np.linspace(0, 1, 16))
+        fi = np.clip(np.searchsorted(f_edges, f, side="right") - 1, 0, 14)
+    return np.radians(d_edges), f_edges, di, fi
+
+
+def _cell_majority(labels, di, fi, shape):
+    out = np.full(shape, "", dtype=object)
+    for i in range(shape[0]):
+        for j in range(shape[1]):
+            sel = labels[(di == i) & (fi == j)]
+            if len(sel):
+                values, counts = np.unique(sel.astype(str), return_counts=True)
+                out[i, j] = values[np.argmax(counts)]
+    return out
+
+
+def polar_category_map(ax, direction_deg, force_n, labels, colours, title):
+    """A polar map of categories (majority per cell); angle = push direction, radius = force (N)."""
+    d_edges, f_edges, di, fi = polar_bins(direction_deg, force_n)
+    shape = (len(d_edges) - 1, len(f_edges) - 1)
+    cells = _cell_majority(np.asarray(labels, dtype=object), di, fi, shape)
+    names = [k for k in colours if np.any(cells == k)]
+    for i in range(shape[0]):
+        for j in range(shape[1]):
+            if cells[i, j]:
+                ax.bar(
+                    0.5 * (d_edges[i] + d_edges[i + 1]), f_edges[j + 1] - f_edges[j], width=d_edges[i + 1] - d_edges[i],
+                    bottom=f_edges[j], color=colours.get(cells[i, j], "#cccccc"), edgecolor="white", linewidth=0.3,
+                )
+    _polar_axes(ax, f_edges, title)
+    handles = [patches.Patch(color=colours[k], label=k) for k in names]
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7, frameon=False)
+
+
+def polar_value_map(ax, direction_deg, force_n, values, title, label, cmap="viridis", vmin=None, vmax=None):
+    """A polar map of the mean of ``values`` per cell (NaN cells left blank)."""
+    d_edges, f_edges, di, fi = polar_bins(direction_deg, force_n)
+    shape = (len(d_edges) - 1, len(f_edges) - 1)
+    grid = np.full(shape, np.nan)
+    values = np.asarray(values, float)
+    for i in range(shape[0]):
+        for j in range(shape[1]):
+            sel = values[(di == i) & (fi == j)]
+            sel = sel[np.isfinite(sel)]
+            if len(sel):
+                grid[i, j] = sel.mean()
+    theta, radius = np.meshgrid(d_edges, f_edges, indexing="ij")
+    mesh = ax.pcolormesh(theta, radius, np.ma.masked_invalid(grid), cmap=cmap, vmin=vmin, vmax=vmax, shading="flat")
+    _polar_axes(ax, f_edges, title)
+    ax.figure.colorbar(mesh, ax=ax, fraction=0.046, pad=0.1, label=label)
+
+
+def _polar_axes(ax, f_edges, title):
+    ax.set_theta_zero_location("E")
+    ax.set_theta_direction(1)
+    ax.set_ylim(0, f_edges[-1])
+    ax.set_rorigin(0)
+    ax.tick_params(labelsize=7)
+    ax.set_title(title, fontsize=9, pad=12)
+    ax.text(np.radians(100), f_edges[-1] * 1.02, "force (N)", fontsize=7, color="0.4")
+
+
+def row_figure(row, objects, names, robot_radius, reach, regions, title):
+    """A Figure-1-style top-down picture of one result row.
+
+    Candidates' predicted directions coloured by score, the chosen one (bold),
+    No Action (dashed), the push, the step target, and where the validate
+    tier ran, the actual fall directions of the baseline and the controller.
+    Rays start at the CoM ground projection at rest (the safe regions too).
+    """
+    fig, ax = plt.subplots(figsize=(5.6, 5.2))
+    draw_topdown(ax, objects, names, robot_radius, reach, regions)
+    view = ax.get_xlim()[1]
+    ray = 0.9 * view
+    cmap = plt.get_cmap("RdYlGn_r")
+    norm = matplotlib.colors.Normalize(vmin=0.0, vmax=2.0)
+    dirs = np.radians(np.asarray(row["candidate_direction_deg"], float))
+    scores = np.asarray(row["candidate_score"], float)
+    valid = np.asarray(row["candidate_valid"], bool)
+    for d, s in zip(dirs[valid], scores[valid]):
+        ax.plot([0, ray * np.cos(d)], [0, ray * np.sin(d)], color=cmap(norm(min(s, 2.0))), lw=0.8, alpha=0.7)
+    pd_ = np.radians(float(row["push_direction_deg"]))
+    ax.annotate("", xy=(0.35 * np.cos(pd_), 0.35 * np.sin(pd_)), xytext=(0, 0),
+                arrowprops=dict(arrowstyle="-|>", color="#1f5fbf", lw=2.0))
+    ax.plot([], [], color="#1f5fbf", lw=2, label=f"push {row['push_force_n']:.0f} N")
+
+    def arrow(deg, colour, label, ls="-"):
+        if deg is None or not np.isfinite(deg):
+            return
+        a = np.radians(float(deg))
+        ax.annotate("", xy=(ray * np.cos(a), ray * np.sin(a)), xytext=(0, 0),
+                    arrowprops=dict(arrowstyle="-|>", color=colour, lw=2.0, ls=ls))
+        ax.plot([], [], color=colour, lw=2, ls=ls, label=label)
+
+    arrow(row.get("na_direction_deg"), "0.45", "No Action (predicted)", "--")
+    if row.get("strategy"):
+        arrow(row.get("predicted_direction_deg"), "k", f"chosen {row['strategy']} (predicted)")
+    if "controller_direction_deg" in row:
+        arrow(row.get("baseline_direction_deg"), "#8e44ad", "baseline (MJX)", ":")
+        arrow(row.get("controller_direction_deg"), "#e67e22", "controller (MJX)")
+    if np.isfinite(row.get("step_target_x_m", np.nan)):
+        ax.plot(row["step_target_x_m"], row["step_target_y_m"], "*", ms=13, color="k", mec="w", zorder=8,
+                label="step target")
+    ax.legend(loc="upper left", fontsize=6.5)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return fig

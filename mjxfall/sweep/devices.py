@@ -58,14 +58,17 @@ def shard_batch(tree, devices: Optional[Sequence] = None):
       devices: the devices (default: all local devices).
 
     Returns:
-      The same pytree on the devices; unchanged placement on a single device.
+      The same pytree on the devices; on a single device the tree itself,
+      untouched (an explicit placement would put a sharding annotation into
+      the compiled program and miss persistent-cache entries compiled from
+      plain arrays).
 
     Raises:
       ValueError: B is not a multiple of the device count.
     """
     devices = local_devices() if devices is None else list(devices)
     if len(devices) == 1:
-        return jax.device_put(tree, devices[0])
+        return tree
     sizes = {np.shape(leaf)[0] for leaf in jax.tree_util.tree_leaves(tree)}
     for size in sizes:
         if size % len(devices):
@@ -128,27 +131,34 @@ def auto_chunk_size(per_env_bytes: float, devices: Optional[Sequence] = None, ma
     return (1 << (per_device.bit_length() - 1)) * len(devices)
 
 
-def default_cache_dir() -> pathlib.Path:
-    """``$MJXFALL_CACHE_DIR``, else ``$XDG_CACHE_HOME/mjxfall/jax``, else ``~/.cache/mjxfall/jax``."""
-    if os.environ.get(CACHE_ENV):
-        return pathlib.Path(os.environ[CACHE_ENV])
+def default_cache_dir() -> Optional[pathlib.Path]:
+    """``$MJXFALL_CACHE_DIR`` (the empty string: no cache, None), else
+    ``$XDG_CACHE_HOME/mjxfall/jax``, else ``~/.cache/mjxfall/jax``."""
+    if CACHE_ENV in os.environ:
+        return pathlib.Path(os.environ[CACHE_ENV]) if os.environ[CACHE_ENV] else None
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return pathlib.Path(base) / "mjxfall" / "jax"
 
 
-def enable_compilation_cache(path: Optional[os.PathLike] = None) -> pathlib.Path:
+def enable_compilation_cache(path: Optional[os.PathLike] = None) -> Optional[pathlib.Path]:
     """Turn on JAX's persistent compilation cache (every program, however fast it compiled).
 
     A second sweep of the same shapes then loads its programs instead of
-    compiling them: seconds instead of minutes for the MJX passes. Respects a
-    cache directory already configured (``JAX_COMPILATION_CACHE_DIR``).
+    compiling them: seconds instead of minutes for the MJX passes. A cache
+    folder already configured (``JAX_COMPILATION_CACHE_DIR``, or by the
+    tests) is kept. Returns the folder, or None where ``$MJXFALL_CACHE_DIR``
+    is the empty string (cache off).
     """
     configured = jax.config.jax_compilation_cache_dir
-    target = pathlib.Path(configured) if configured and path is None else pathlib.Path(path or default_cache_dir())
+    if configured and path is None:
+        return pathlib.Path(configured)
+    target = pathlib.Path(path) if path is not None else default_cache_dir()
+    if target is None:
+        return None
     target.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(target))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
     return target
 
 

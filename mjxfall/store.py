@@ -1,0 +1,338 @@
+"""The results store: a hive-partitioned Parquet dataset, one shard file at a time (DESIGN 5, 7).
+
+Layout of a dataset folder ``OUT``::
+
+    OUT/_mjxfall.json                                   manifest: resolved config, its sha256, versions, device
+    OUT/model=<m>/scene=<s>/planner_variant=<v>/part-00000.parquet
+    OUT/model=<m>/scene=<s>/planner_variant=<v>/part-00001.parquet ...
+
+Every shard file is written to a hidden temporary sibling and renamed into
+place, so a file that exists is complete. Its schema metadata (key
+``mjxfall``) holds the resolved config JSON and its sha256, the package
+versions, the device and the shard id; every field's metadata holds its
+``unit`` and a ``description`` (:data:`COLUMNS`). The partition columns
+(``model``, ``scene``, ``planner_variant``) live in the paths only.
+
+Resume: a shard whose file exists with the same config sha256 is done. A
+folder holding a dataset of another config is refused (:class:`StoreError`)
+unless ``force``, which deletes it first. Names starting with ``_`` or ``.``
+are skipped by pyarrow, DuckDB and Polars readers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import shutil
+from typing import Optional
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from mjxfall._io import atomic_path, write_text_atomic
+
+MANIFEST = "_mjxfall.json"
+META_KEY = b"mjxfall"
+PARTITIONS = ("model", "scene", "planner_variant")
+STATUS_LABELS = ("ok", "no_fall", "diverged", "unavoidable")  # index = mjxfall.sim.outcomes.Status
+
+
+class StoreError(ValueError):
+    """A dataset folder that cannot be used as asked; one line."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Column:
+    name: str
+    type: pa.DataType
+    unit: str
+    description: str
+    tiers: tuple[str, ...] = ("plan", "validate", "oracle")
+
+
+_F64, _F32, _I32, _I64, _B, _S = pa.float64(), pa.float32(), pa.int32(), pa.int64(), pa.bool_(), pa.string()
+_ALL = ("plan", "validate", "oracle")
+_SIM = ("validate", "oracle")
+_PLAN_ONLY = ("plan",)
+
+
+def _outcome_columns(prefix: str, who: str) -> list[Column]:
+    return [
+        Column(f"{prefix}_status", _S, "", f"{who}: ok, no_fall (recovered), diverged, unavoidable (no safe region)", _SIM),
+        Column(f"{prefix}_fell", _B, "", f"{who}: touchdown within the horizon", _SIM),
+        Column(f"{prefix}_safe", _B, "", f"{who}: fell, hit nothing, did not diverge", _SIM),
+        Column(f"{prefix}_hit", _B, "", f"{who}: some object was hit", _SIM),
+        Column(f"{prefix}_hit_object", _I32, "", f"{who}: index of the first object hit in the scene, -1 if none", _SIM),
+        Column(f"{prefix}_hit_object_name", _S, "", f"{who}: name of the first object hit, empty if none", _SIM),
+        Column(f"{prefix}_hit_time_s", _F64, "s", f"{who}: time of the first hit from the push start, NaN if none", _SIM),
+        Column(f"{prefix}_touchdown_time_s", _F64, "s", f"{who}: touchdown time from the push start, NaN without", _SIM),
+        Column(f"{prefix}_direction_deg", _F64, "deg",
+               f"{who}: actual fall direction (CoM ground projection, control trigger to touchdown), NaN without", _SIM),
+    ]
+
+
+#: Every column a dataset may hold, in order (partition columns excluded).
+COLUMNS: tuple[Column, ...] = tuple(
+    [
+        Column("push_id", _I64, "", "scenario number: (model, scene, planner variant, push) in grid order"),
+        Column("shard", _S, "", "id of the shard file that holds the row"),
+        Column("push_direction_deg", _F64, "deg", "push direction, counter-clockwise from the robot's forward axis"),
+        Column("push_force_n", _F64, "N", "push force (horizontal)"),
+        Column("push_duration_s", _F64, "s", "push duration"),
+        Column("push_height_m", _F64, "m", "height of the point of application above the floor"),
+        Column("fall_triggered", _B, "", "the fall trigger fired"),
+        Column("fall_trigger_time_s", _F64, "s", "fall trigger time from the push start, NaN without"),
+        Column("control_triggered", _B, "", "the control trigger fired (MJX pass 1)", _SIM),
+        Column("control_trigger_time_s", _F64, "s", "control trigger time from the push start, NaN without"),
+        Column("steady", _B, "", "the control trigger fired on collinear capture points (steady fall)"),
+        Column("late", _B, "", "plan tier: the robot would land before the control trigger", _PLAN_ONLY),
+        Column("n_safe_regions", _I32, "", "number of safe fall regions at the control trigger"),
+        Column("unavoidable", _B, "", "no safe fall region (planner)"),
+        Column("strategy", _S, "", "chosen strategy: NA, LL, LR, TS-L, TS-R; empty without a plan"),
+        Column("chosen_candidate", _I32, "", "index of the chosen candidate, -1 without a plan"),
+        Column("step_target_x_m", _F64, "m", "chosen step target (sole centre) x, world frame; NaN unless a step"),
+        Column("step_target_y_m", _F64, "m", "chosen step target (sole centre) y, world frame; NaN unless a step"),
+        Column("predicted_direction_deg", _F64, "deg", "planner's predicted fall direction of the chosen candidate"),
+        Column("predicted_time_s", _F64, "s", "planner's predicted touchdown time from the push start"),
+        Column("predicted_score", _F64, "", "score of the chosen candidate (<= 1 is safe; inf: no safe region)"),
+        Column("predicted_safe", _B, "", "the chosen candidate's score is <= 1"),
+        Column("na_direction_deg", _F64, "deg", "predicted fall direction under No Action"),
+        Column("na_score", _F64, "", "score of No Action"),
+        Column("na_predicted_safe", _B, "", "No Action's score is <= 1"),
+        Column("partial_shaping", _B, "", "chosen candidate unsafe but a safe region exists: partial inertia shaping"),
+        Column("desired_direction_deg", _F64, "deg", "direction inertia shaping steers towards"),
+        Column("candidate_direction_deg", pa.list_(_F32), "deg", "every candidate's predicted fall direction"),
+        Column("candidate_score", pa.list_(_F32), "", "every candidate's score (inf where invalid)"),
+        Column("candidate_valid", pa.list_(_B), "", "every candidate's validity"),
+        *_outcome_columns("baseline", "MJX pass 1, no controller (No Action)"),
+        *_outcome_columns("controller", "MJX pass 2, the plan executed"),
+        Column("rescued", _B, "", "baseline hit an object, the controller hit none (a safe fall or a caught one)",
+               _SIM),
+        Column("harmed", _B, "", "baseline hit no object, the controller hit one", _SIM),
+        Column("prediction_error_deg", _F64, "deg", "wrap(predicted - controller actual direction), NaN unless both", _SIM),
+        Column("oracle_n_valid", _I32, "", "oracle: valid candidates, each simulated in MJX (foot placement only)", ("oracle",)),
+        Column("oracle_n_safe", _I32, "", "oracle: harmless candidates (no object hit, no divergence: a safe fall "
+               "or a caught one)", ("oracle",)),
+        Column("oracle_any_safe", _B, "", "oracle: some candidate is harmless", ("oracle",)),
+        Column("oracle_best_candidate", _I32, "", "oracle: best candidate (harmless, lowest actual score), -1 if none "
+               "valid", ("oracle",)),
+        Column("oracle_best_strategy", _S, "", "oracle: strategy of the best candidate, empty if none", ("oracle",)),
+        Column("oracle_step_target_x_m", _F64, "m", "oracle: best candidate's step target x, NaN unless a step", ("oracle",)),
+        Column("oracle_step_target_y_m", _F64, "m", "oracle: best candidate's step target y, NaN unless a step", ("oracle",)),
+        Column("oracle_best_safe", _B, "", "oracle: the best candidate is harmless", ("oracle",)),
+        Column("planner_choice_safe", _B, "", "oracle: the planner's chosen candidate, simulated, is harmless", ("oracle",)),
+        Column("oracle_candidate_direction_deg", pa.list_(_F32), "deg", "oracle: every candidate's MJX fall "
+               "direction (NaN without a fall)", ("oracle",)),
+        Column("oracle_candidate_score", pa.list_(_F32), "", "oracle: score of every candidate's actual direction "
+               "(0 caught, inf invalid or diverged)", ("oracle",)),
+        Column("oracle_candidate_safe", pa.list_(_B), "", "oracle: every candidate's harmlessness in MJX", ("oracle",)),
+        Column("oracle_candidate_hit", pa.list_(_B), "", "oracle: every candidate hit an object in MJX", ("oracle",)),
+    ]
+)
+
+PARTITION_COLUMNS: tuple[Column, ...] = (
+    Column("model", _S, "", "robot model name (hive partition)"),
+    Column("scene", _S, "", "scene name (hive partition)"),
+    Column("planner_variant", _S, "", "planner variant name (hive partition)"),
+)
+
+
+def columns_for(tier: str, extra: Optional[list[Column]] = None) -> list[Column]:
+    return [c for c in COLUMNS if tier in c.tiers] + list(extra or [])
+
+
+def schema_for(tier: str, metadata: dict, extra: Optional[list[Column]] = None) -> pa.Schema:
+    fields = [
+        pa.field(c.name, c.type, metadata={b"unit": c.unit.encode(), b"description": c.description.encode()})
+        for c in columns_for(tier, extra)
+    ]
+    return pa.schema(fields, metadata={META_KEY: json.dumps(metadata, sort_keys=True).encode()})
+
+
+# --------------------------------------------------------------------------
+# Versions and device
+
+
+def versions() -> dict[str, str]:
+    from importlib import metadata as md
+
+    out = {}
+    for dist in ("mjxfall", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "pyarrow", "pandas"):
+        try:
+            out[dist] = md.version(dist)
+        except md.PackageNotFoundError:
+            out[dist] = ""
+    return out
+
+
+def device_info() -> dict:
+    import jax
+
+    devices = jax.local_devices()
+    return {"platform": devices[0].platform, "kind": devices[0].device_kind, "count": len(devices)}
+
+
+# --------------------------------------------------------------------------
+# Dataset folder
+
+
+def read_manifest(out: str | pathlib.Path) -> Optional[dict]:
+    path = pathlib.Path(out) / MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        raise StoreError(f"{path}: unreadable manifest; remove the folder or pass --force") from None
+
+
+def check_out_dir(out: str | pathlib.Path, config, force: bool = False) -> str:
+    """Check that ``out`` can take this config's dataset, writing nothing.
+
+    Returns:
+      "new" (absent or empty), "resume" (same config) or "replace" (another
+      config, ``force``).
+
+    Raises:
+      StoreError: ``out`` is a file, a non-dataset folder with files, or a
+        dataset of another config without ``force``.
+    """
+    out = pathlib.Path(out)
+    if out.exists() and not out.is_dir():
+        raise StoreError(f"--out: {out} is a file, not a folder")
+    if not out.exists() or not any(out.iterdir()):
+        return "new"
+    manifest = read_manifest(out)
+    if manifest is None:
+        raise StoreError(f"--out: {out} is not empty and holds no mjxfall dataset ({MANIFEST}); choose another folder")
+    if manifest.get("config_sha256") == config.sha256:
+        return "resume"
+    if force:
+        return "replace"
+    raise StoreError(
+        f"--out: {out} holds the dataset of another config (sha256 {str(manifest.get('config_sha256'))[:12]}, "
+        f"from {manifest.get('source', '?')}; this one is {config.sha256[:12]}): pass --force to replace it, or "
+        f"choose another --out"
+    )
+
+
+def prepare(out: str | pathlib.Path, config, force: bool = False, *, extra: Optional[dict] = None) -> str:
+    """Make ``out`` ready for this config's dataset (see :func:`check_out_dir`) and write the manifest.
+
+    Removes stale temporary files of an interrupted run; with ``force``
+    removes the whole old dataset first.
+    """
+    out = pathlib.Path(out)
+    state = check_out_dir(out, config, force)
+    if state == "resume" and force:
+        state = "replace"
+    if state == "replace":
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    remove_temporaries(out)
+    if state != "resume" or read_manifest(out) is None:
+        write_text_atomic(out / MANIFEST, json.dumps(manifest_for(config, extra), indent=1, sort_keys=True) + "\n")
+        os.chmod(out / MANIFEST, 0o644)
+    return state
+
+
+def manifest_for(config, extra: Optional[dict] = None) -> dict:
+    return {
+        "format": 1,
+        "config_sha256": config.sha256,
+        "config": config.data,
+        "source": config.source,
+        "tier": config.tier,
+        "versions": versions(),
+        "device": device_info(),
+        **(extra or {}),
+    }
+
+
+def remove_temporaries(out: str | pathlib.Path) -> int:
+    """Delete leftover temporary shard files (``.*.tmp*``) of an interrupted run."""
+    n = 0
+    for p in pathlib.Path(out).rglob(".*.tmp*"):
+        if p.is_file():
+            p.unlink(missing_ok=True)
+            n += 1
+    return n
+
+
+def shard_done(out: str | pathlib.Path, relpath: str, config_sha256: str) -> bool:
+    """The shard file exists, is readable and belongs to this config."""
+    path = pathlib.Path(out) / relpath
+    if not path.is_file():
+        return False
+    try:
+        meta = pq.read_schema(path).metadata or {}
+        return json.loads(meta.get(META_KEY, b"{}")).get("config_sha256") == config_sha256
+    except Exception:  # a corrupt file is redone
+        return False
+
+
+def write_shard(out: str | pathlib.Path, relpath: str, frame: pd.DataFrame, tier: str, metadata: dict,
+                extra: Optional[list[Column]] = None) -> pathlib.Path:
+    """Write one shard's rows atomically (temporary sibling, then rename)."""
+    schema = schema_for(tier, metadata, extra)
+    missing = [n for n in schema.names if n not in frame.columns]
+    if missing:
+        raise ValueError(f"shard {relpath}: missing columns {missing}")
+    table = pa.Table.from_pandas(frame[schema.names], schema=schema, preserve_index=False)
+    path = pathlib.Path(out) / relpath
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+        os.chmod(tmp, 0o644)  # mkstemp makes it private
+    return path
+
+
+# --------------------------------------------------------------------------
+# Reading
+
+
+def shard_files(out: str | pathlib.Path) -> list[pathlib.Path]:
+    return sorted(p for p in pathlib.Path(out).rglob("*.parquet") if not any(part.startswith((".", "_")) for part in p.relative_to(out).parts))
+
+
+def read_dataset(out: str | pathlib.Path) -> pd.DataFrame:
+    """The whole dataset as one DataFrame, rows in push_id order, partition columns as strings."""
+    out = pathlib.Path(out)
+    files = shard_files(out)
+    if not files:
+        raise StoreError(f"{out}: no shard files (*.parquet) here")
+    import pyarrow.dataset as ds
+
+    dataset = ds.dataset(out, format="parquet", partitioning="hive")
+    frame = dataset.to_table().to_pandas()
+    for c in PARTITIONS:
+        if c in frame.columns:
+            frame[c] = frame[c].astype(str)
+    return frame.sort_values("push_id", kind="stable").reset_index(drop=True)
+
+
+def units(out: str | pathlib.Path) -> dict[str, str]:
+    """Column -> unit, from the first shard's field metadata."""
+    schema = pq.read_schema(shard_files(out)[0])
+    return {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in schema}
+
+
+def shard_metadata(path: str | pathlib.Path) -> dict:
+    return json.loads((pq.read_schema(path).metadata or {})[META_KEY])
+
+
+__all__ = [
+    "COLUMNS",
+    "Column",
+    "MANIFEST",
+    "PARTITION_COLUMNS",
+    "StoreError",
+    "check_out_dir",
+    "prepare",
+    "read_dataset",
+    "read_manifest",
+    "shard_done",
+    "write_shard",
+]

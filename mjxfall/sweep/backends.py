@@ -1,0 +1,183 @@
+"""Backends that run a sweep's pending shards: ``local`` (this process) and ``ray`` (Ray tasks).
+
+Both call the same :func:`mjxfall.sweep.runner.run_shard`; the dataset does
+not depend on the backend. :func:`run_sweep` is the whole command: check the
+output folder, write the manifest, skip finished shards (resume), run the
+rest with a progress bar (pushes/s and ETA over the shards that did not
+compile; compile time reported apart) and summarise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import pathlib
+import time
+from typing import Callable, Optional
+
+from mjxfall import store
+from mjxfall.sweep.devices import CACHE_ENV
+from mjxfall.sweep.grid import Shard, plan_shards, total_pushes
+from mjxfall.sweep.sweep_config import ResolvedSweep
+
+BACKENDS = ("local", "ray")
+
+
+@dataclasses.dataclass
+class SweepStats:
+    """What a sweep did. Times in seconds."""
+
+    total_shards: int = 0
+    skipped_shards: int = 0
+    ran_shards: int = 0
+    total_pushes: int = 0
+    ran_pushes: int = 0
+    first_call_s: float = 0.0
+    first_call_pushes: int = 0
+    steady_s: float = 0.0
+    steady_pushes: int = 0
+    wall_s: float = 0.0
+
+    @property
+    def rate(self) -> Optional[float]:
+        """Pushes/s over the shards that did not compile."""
+        return self.steady_pushes / self.steady_s if self.steady_s > 0 else None
+
+    @property
+    def compile_s(self) -> float:
+        """First-call time minus what those pushes take once compiled (the whole first-call time if unknown)."""
+        if self.rate is None:
+            return self.first_call_s
+        return max(0.0, self.first_call_s - self.first_call_pushes / self.rate)
+
+    def add(self, seconds: float, pushes: int, first: bool) -> None:
+        self.ran_shards += 1
+        self.ran_pushes += pushes
+        if first:
+            self.first_call_s += seconds
+            self.first_call_pushes += pushes
+        else:
+            self.steady_s += seconds
+            self.steady_pushes += pushes
+
+
+def pending_shards(config: ResolvedSweep, out) -> tuple[list[Shard], list[Shard]]:
+    """(all shards, the ones without a finished file of this config)."""
+    shards = plan_shards(config)
+    todo = [s for s in shards if not store.shard_done(out, s.relpath, config.sha256)]
+    return shards, todo
+
+
+def run_local(config: ResolvedSweep, todo: list[Shard], out, on_done: Callable[[Shard, dict], None]) -> None:
+    from mjxfall.sweep import runner
+
+    # Testing hook: seconds to wait after each shard (the interruption test kills a sweep part-way).
+    delay = float(os.environ.get("MJXFALL_SHARD_DELAY_S", "0") or 0)
+    for shard in todo:
+        runner.run_shard(config, shard, out)
+        on_done(shard, dict(runner.LAST_TIMING))
+        if delay > 0:
+            time.sleep(delay)
+
+
+def _ray_task(config: ResolvedSweep, shard: Shard, out: str):
+    from mjxfall.sweep import runner
+
+    path = runner.run_shard(config, shard, out)
+    return str(path), dict(runner.LAST_TIMING)
+
+
+def run_ray(config: ResolvedSweep, todo: list[Shard], out, on_done: Callable[[Shard, dict], None],
+            address: Optional[str] = None, num_cpus: Optional[int] = None) -> None:
+    """Run the shards as Ray tasks (one CPU each) on ``ray.init(address)`` (a local cluster by default)."""
+    import ray
+
+    import jax
+
+    started = False
+    if not ray.is_initialized():
+        # Workers share this process's persistent compile cache (an absolute path) and find the models as here.
+        cache = jax.config.jax_compilation_cache_dir
+        env = {CACHE_ENV: str(pathlib.Path(cache).resolve()) if cache else ""}
+        ray.init(address=address, num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
+                 configure_logging=False, runtime_env={"env_vars": env})
+        started = True
+    try:
+        task = ray.remote(num_cpus=1, max_retries=2)(_ray_task)
+        out = str(pathlib.Path(out).resolve())
+        refs = {task.remote(config, shard, out): shard for shard in todo}
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for ref in ready:
+                _, timing = ray.get(ref)
+                on_done(refs[ref], timing)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_sweep(config: ResolvedSweep, out, *, force: bool = False, backend: str = "local", progress: bool = True,
+              console=None, ray_address: Optional[str] = None, ray_num_cpus: Optional[int] = None) -> SweepStats:
+    """Run (or resume) a sweep into the dataset folder ``out``.
+
+    Raises:
+      store.StoreError: ``out`` holds another config's dataset (without
+        ``force``), or is not a dataset folder.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}")
+    out = pathlib.Path(out)
+    store.check_out_dir(out, config, force)
+    from mjxfall.sweep.runner import enable_compile_cache
+
+    enable_compile_cache()
+    store.prepare(out, config, force)
+    shards, todo = pending_shards(config, out)
+    stats = SweepStats(total_shards=len(shards), skipped_shards=len(shards) - len(todo),
+                       total_pushes=total_pushes(config))
+    remaining = sum(s.size for s in todo)
+    start = time.perf_counter()
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = [
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("pushes"),
+        TextColumn("{task.fields[rate]}"),
+        TextColumn("ETA {task.fields[eta]}"),
+        TimeElapsedColumn(),
+    ]
+    with Progress(*columns, console=console, disable=not progress, transient=False) as bar:
+        task = bar.add_task(f"{config.tier} tier", total=remaining, rate="compiling...", eta="?")
+
+        def on_done(shard: Shard, timing: dict) -> None:
+            stats.add(float(timing.get("seconds", 0.0)), shard.size, bool(timing.get("first_call", False)))
+            rate = stats.rate
+            left = remaining - stats.ran_pushes
+            fields = {"rate": f"{rate:,.1f} pushes/s" if rate else "compiling...",
+                      "eta": _fmt_time(left / rate) if rate else "?"}
+            if backend == "ray":  # concurrent tasks: wall-clock rate
+                elapsed = time.perf_counter() - start
+                fields = {"rate": f"{stats.ran_pushes / elapsed:,.1f} pushes/s",
+                          "eta": _fmt_time(left * elapsed / max(stats.ran_pushes, 1))}
+            bar.update(task, advance=shard.size, **fields)
+
+        if backend == "local":
+            run_local(config, todo, out, on_done)
+        else:
+            run_ray(config, todo, out, on_done, address=ray_address, num_cpus=ray_num_cpus)
+    stats.wall_s = time.perf_counter() - start
+    return stats
+
+
+def _fmt_time(seconds: float) -> str:
+    seconds = int(round(seconds))
+    h, rest = divmod(seconds, 3600)
+    m, s = divmod(rest, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+__all__ = ["BACKENDS", "SweepStats", "pending_shards", "run_local", "run_ray", "run_sweep"]

@@ -1,0 +1,242 @@
+"""mjxfall sweep: config validation, plan-tier datasets, resume, reruns, interruption (SIGKILL).
+
+Every plan-tier sweep here uses the Figure 1 scene (4 objects) and 8 pushes
+per chunk, so one compiled planner program serves the whole module (and the
+subprocess of the interruption test finds it in the persistent cache).
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pandas as pd
+import pytest
+
+from mjxfall import store
+from mjxfall.cli import main
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SCENE = ROOT / "sweeps" / "figure1_scene.toml"
+CHUNK = 8
+
+PLAN_TOML = f"""
+[sweep]
+name = "cli_plan"
+tier = "plan"
+chunk_size = {CHUNK}
+
+[grid]
+directions_deg = {{start = 0, stop = 360, step = 90}}
+forces_n = [300.0, 450.0, 1.0e7]
+durations_s = [0.1]
+scenes = ["{SCENE}"]
+"""
+
+
+def _write(tmp: pathlib.Path, name: str, text: str) -> pathlib.Path:
+    path = tmp / name
+    path.write_text(text)
+    return path
+
+
+def _run(args, capsys):
+    rc = main(list(map(str, args)))
+    captured = capsys.readouterr()
+    return rc, captured.out, captured.err
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    return tmp_path_factory.mktemp("sweep_cli")
+
+
+@pytest.fixture(scope="module")
+def plan_config(workdir):
+    return _write(workdir, "plan.toml", PLAN_TOML)
+
+
+@pytest.fixture(scope="module")
+def plan_dataset(workdir, plan_config):
+    out = workdir / "plan_a"
+    rc = main(["sweep", str(plan_config), "--out", str(out), "--quiet"])
+    assert rc == 0
+    return out
+
+
+def test_plan_dataset_schema_and_units(plan_dataset):
+    frame = store.read_dataset(plan_dataset)
+    assert len(frame) == 12
+    expected = [c.name for c in store.columns_for("plan")] + list(store.PARTITIONS)
+    assert list(frame.columns) == expected
+    assert frame["push_id"].tolist() == list(range(12))
+    assert set(frame["scene"]) == {"figure1"} and set(frame["model"]) == {"asimo_like"}
+    # Field metadata: units as documented.
+    units = store.units(plan_dataset)
+    doc = {c.name: c.unit for c in store.COLUMNS}
+    for name, unit in units.items():
+        assert unit == doc[name], name
+    assert units["push_direction_deg"] == "deg" and units["push_force_n"] == "N" and units["push_duration_s"] == "s"
+    # Schema metadata: config and hash, versions, device.
+    files = store.shard_files(plan_dataset)
+    assert [p.name for p in files] == ["part-00000.parquet", "part-00001.parquet"]
+    meta = store.shard_metadata(files[0])
+    manifest = store.read_manifest(plan_dataset)
+    assert meta["config_sha256"] == manifest["config_sha256"] and len(meta["config_sha256"]) == 64
+    assert meta["config"]["grid"]["forces_n"] == [300.0, 450.0, 1.0e7]
+    assert meta["versions"]["mjxfall"] and meta["versions"]["jax"] and meta["device"]["platform"]
+    assert meta["shard"] == "asimo_like/figure1/default/00000"
+    # The plan tier's values: pushes in grid order (direction slowest), falls planned.
+    assert frame["push_direction_deg"].tolist()[:3] == [0.0, 0.0, 0.0]
+    assert frame["push_force_n"].tolist()[:3] == [300.0, 450.0, 1.0e7]
+    assert frame["fall_triggered"].any()
+    falls = frame[frame["fall_triggered"]]
+    assert (falls["strategy"] != "").all() and (falls["chosen_candidate"] >= 0).all()
+    assert all(len(v) == 39 for v in frame["candidate_score"])
+
+
+def test_readable_by_duckdb_and_polars(plan_dataset):
+    duckdb = pytest.importorskip("duckdb")
+    pl = pytest.importorskip("polars")
+    pattern = str(plan_dataset / "**" / "*.parquet")
+    reference = store.read_dataset(plan_dataset)
+    con = duckdb.connect()
+    db = con.execute(
+        f"SELECT push_id, push_force_n, strategy, scene, model FROM read_parquet('{pattern}', hive_partitioning = true) "
+        "ORDER BY push_id"
+    ).df()
+    assert db["push_id"].tolist() == reference["push_id"].tolist()
+    assert db["strategy"].tolist() == reference["strategy"].tolist()
+    assert set(db["scene"]) == {"figure1"}
+    lf = pl.read_parquet(pattern, hive_partitioning=True).sort("push_id")
+    assert lf["push_id"].to_list() == reference["push_id"].to_list()
+    assert lf["push_force_n"].to_list() == reference["push_force_n"].tolist()
+    assert set(lf["planner_variant"].to_list()) == {"default"}
+    assert lf.height == 12 and "candidate_score" in lf.columns
+
+
+def test_resume_skips_finished_shards(plan_dataset, plan_config, capsys):
+    before = {p: p.stat().st_mtime_ns for p in store.shard_files(plan_dataset)}
+    rc, out, err = _run(["sweep", plan_config, "--out", plan_dataset, "--quiet"], capsys)
+    assert rc == 0, err
+    assert "0 run, 2 already done" in " ".join(out.split())
+    assert {p: p.stat().st_mtime_ns for p in store.shard_files(plan_dataset)} == before
+
+
+def test_rerun_gives_identical_data(plan_dataset, plan_config, workdir):
+    again = workdir / "plan_b"
+    assert main(["sweep", str(plan_config), "--out", str(again), "--quiet"]) == 0
+    pd.testing.assert_frame_equal(store.read_dataset(plan_dataset), store.read_dataset(again))
+    # --force starts over and gives the same rows again.
+    assert main(["sweep", str(plan_config), "--out", str(again), "--quiet", "--force"]) == 0
+    pd.testing.assert_frame_equal(store.read_dataset(plan_dataset), store.read_dataset(again))
+
+
+# --------------------------------------------------------------------------
+# Bad input: one line, exit 2, nothing written.
+
+BAD = {
+    "unknown_key": (PLAN_TOML.replace("chunk_size", "chunk_sise"), "sweep.chunk_sise: unknown field"),
+    "wrong_type": (PLAN_TOML.replace(f"chunk_size = {CHUNK}", 'chunk_size = "eight"'), "sweep.chunk_size"),
+    "negative_force": (PLAN_TOML.replace("forces_n = [300.0,", "forces_n = [-300.0,"), "grid.forces_n[0]"),
+    "empty_grid": (PLAN_TOML.replace("durations_s = [0.1]", "durations_s = []"), "grid.durations_s: empty"),
+    "empty_range": (PLAN_TOML.replace("stop = 360", "stop = 0"), "grid.directions_deg: empty"),
+    "unknown_model": (PLAN_TOML.replace("[grid]", '[grid]\nmodels = ["models/no_such_robot.toml"]'),
+                      "grid.models[0]: no such robot spec file"),
+    "bad_tier": (PLAN_TOML.replace('tier = "plan"', 'tier = "fast"'), "sweep.tier"),
+    "zero_duration": (PLAN_TOML.replace("durations_s = [0.1]", "durations_s = [0.0]"), "grid.durations_s[0]"),
+    "object_on_robot": (PLAN_TOML.replace(f'scenes = ["{SCENE}"]', 'scenes = [{name = "x", objects = [{x = 0.1, '
+                                          'y = 0.0, radius = 0.2}]}]'), "grid.scenes[0].objects[0]"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_config_one_line_no_output(case, tmp_path, capsys):
+    text, field = BAD[case]
+    cfg = _write(tmp_path, f"{case}.toml", text)
+    out = tmp_path / "out"
+    rc, _, err = _run(["sweep", cfg, "--out", out], capsys)
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"error: {cfg}: ") and field in lines[0], lines[0]
+    assert not out.exists()
+
+
+def test_folder_of_another_config_is_refused(plan_dataset, plan_config, tmp_path, capsys):
+    other = _write(tmp_path, "other.toml", PLAN_TOML.replace("1.0e7", "600.0"))
+    before = sorted((p, p.stat().st_mtime_ns) for p in plan_dataset.rglob("*"))
+    rc, _, err = _run(["sweep", other, "--out", plan_dataset], capsys)
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "holds the dataset of another config" in lines[0] and "--force" in lines[0]
+    assert sorted((p, p.stat().st_mtime_ns) for p in plan_dataset.rglob("*")) == before
+
+
+def test_bad_cli_arguments(plan_config, tmp_path, capsys):
+    rc, _, err = _run(["sweep", plan_config, "--out", tmp_path / "o", "--tier", "nope"], capsys)
+    assert rc == 2 and "--tier" in err and len(err.strip().splitlines()) == 1
+    rc, _, err = _run(["sweep", tmp_path / "missing.toml", "--out", tmp_path / "o"], capsys)
+    assert rc == 2 and "no such file" in err
+    (tmp_path / "afile").write_text("x")
+    rc, _, err = _run(["sweep", plan_config, "--out", tmp_path / "afile"], capsys)
+    assert rc == 2 and "is a file" in err
+    assert not (tmp_path / "o").exists()
+
+
+# --------------------------------------------------------------------------
+# Interruption
+
+
+KILL_TOML = PLAN_TOML.replace('name = "cli_plan"', 'name = "cli_kill"').replace("step = 90", "step = 30").replace(
+    "forces_n = [300.0, 450.0, 1.0e7]", "forces_n = [250.0, 300.0, 400.0, 500.0]")  # 48 pushes, 6 shards
+
+
+def test_sigkill_then_resume_equals_uninterrupted(workdir, capsys):
+    cfg = _write(workdir, "kill.toml", KILL_TOML)
+    out = workdir / "killed"
+    env = {**os.environ, "MJXFALL_SHARD_DELAY_S": "1.5",
+           "MJXFALL_CACHE_DIR": os.environ["MJXFALL_CACHE_DIR"]}
+    proc = subprocess.Popen([sys.executable, "-m", "mjxfall.cli", "sweep", str(cfg), "--out", str(out), "--quiet"],
+                            env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 400
+        while time.monotonic() < deadline and proc.poll() is None:
+            if out.is_dir() and store.shard_files(out):
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the sweep ended before it could be interrupted"
+        assert store.shard_files(out), "no shard file appeared"
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    done = len(store.shard_files(out))
+    assert 1 <= done < 6
+    rc, text, err = _run(["sweep", cfg, "--out", out, "--quiet"], capsys)
+    assert rc == 0, err
+    assert "resuming" in err and f"{done} already done" in " ".join(text.split())
+    assert not [p for p in out.rglob("*") if p.name.startswith(".")], "temporary files remain"
+    whole = workdir / "whole"
+    assert main(["sweep", str(cfg), "--out", str(whole), "--quiet"]) == 0
+    pd.testing.assert_frame_equal(store.read_dataset(out), store.read_dataset(whole))
+
+
+def test_ray_backend_gives_the_local_dataset(plan_dataset, plan_config, workdir):
+    """--backend ray on a local ray.init(num_cpus=2): the same dataset as the local backend.
+
+    Ray is in the dev extra, so this runs wherever ``make test`` does; the
+    workers load the planner from the tests' compile cache (conftest exports
+    it as MJXFALL_CACHE_DIR).
+    """
+    out = workdir / "plan_ray"
+    rc = main(["sweep", str(plan_config), "--out", str(out), "--quiet", "--backend", "ray", "--ray-cpus", "2"])
+    assert rc == 0
+    pd.testing.assert_frame_equal(store.read_dataset(plan_dataset), store.read_dataset(out))
