@@ -23,9 +23,19 @@ A capture point inside the polygon by more than ``no_fall_margin`` means the
 robot recovers: at the start nothing is integrated; mid-way (a CoM that rose
 towards an edge without the energy to pass it and fell back) the state is
 frozen there, with ``falls = False``.
+
+Layout: inside the step loop every vector is kept as separate scalar
+components (x, y, z) and the polygon's edges as a Python list of scalars, so
+that under ``vmap`` each quantity is one flat (lanes,) array and a step is a
+few elementwise loops. Arrays with a minor axis of 3 (or 8 edges) vectorise
+poorly on XLA:CPU and cost several times as much; ``_materialize`` marks the
+values that XLA should compute once per step rather than once per use
+(benchmarks/README.md, planner section).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -35,6 +45,20 @@ from mjxfall.kernels import support
 
 # A remaining time shorter than this fraction of dt is roundoff, not a step.
 _MIN_STEP_FRACTION = 1e-3
+
+
+def _materialize(tree, one):
+    """The floating-point leaves of ``tree`` divided by ``one`` (a traced 1): the same values.
+
+    XLA fuses a cheap elementwise producer into every one of its consumers,
+    so a step's chains of adds and selects would be recomputed once per
+    state component and per use (3-4x the work on XLA:CPU, measured). A division is an
+    'expensive' op that XLA does not duplicate: it computes these values once
+    and stores them. ``one`` must not be a compile-time constant, or XLA
+    folds the division away, and must have the shape of the values: XLA
+    turns a division by a broadcast into a multiplication by its inverse.
+    """
+    return jax.tree.map(lambda x: x / one if jnp.issubdtype(jnp.result_type(x), jnp.floating) else x, tree)
 
 
 @_struct.dataclass
@@ -82,80 +106,202 @@ def _safe_angle(vector: jax.Array) -> jax.Array:
     return jnp.where(moved, _wrap_angle(jnp.arctan2(y, x)), 0)
 
 
-def _dot(a: jax.Array, b: jax.Array) -> jax.Array:
-    return jnp.sum(a * b, axis=-1)
+def _safe_sqrt(squared):
+    """sqrt with a zero (not NaN) gradient at 0."""
+    positive = squared > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1)), 0)
 
 
-@_struct.dataclass
-class _Mode:
-    """The constraint of one step.
+class _Edge(NamedTuple):
+    """One polygon edge as scalars: start and end vertices (m), unit direction, length (m).
 
-    Attributes:
-      pivot: (3,) a point of the pivot (the vertex, or a point of the edge's
-        line) in the ground plane, m.
-      axis: (3,) unit hinge axis along the edge; zero for a vertex pivot.
-      active: bool, a pivot exists (False for an empty polygon: free fall).
+    The outward normal is (uy, -ux); ``length`` is 1 where the edge is not
+    proper, so that it divides safely.
     """
 
-    pivot: jax.Array
-    axis: jax.Array
+    sx: jax.Array
+    sy: jax.Array
+    ex: jax.Array
+    ey: jax.Array
+    ux: jax.Array
+    uy: jax.Array
+    length: jax.Array
+    proper: jax.Array
+    valid: jax.Array
+
+
+def _edge_list(polygon: jax.Array, polygon_mask: jax.Array) -> tuple[list[_Edge], jax.Array]:
+    """The (M, 2) packed polygon as M ``_Edge`` rows and its vertex count."""
+    edges = support._polygon_edges(polygon, polygon_mask)
+    end = polygon[edges.next_vertex]
+    length = jnp.where(edges.proper, edges.length, 1)
+    rows = [
+        _Edge(
+            sx=edges.start[k, 0], sy=edges.start[k, 1], ex=end[k, 0], ey=end[k, 1],
+            ux=edges.unit[k, 0], uy=edges.unit[k, 1], length=length[k], proper=edges.proper[k], valid=edges.valid[k],
+        )
+        for k in range(polygon.shape[0])
+    ]
+    return rows, edges.count
+
+
+class _Nearest(NamedTuple):
+    """``support._nearest_on_edges`` of one point, as the pendulum needs it (scalars)."""
+
+    px: jax.Array  # nearest boundary point, m
+    py: jax.Array
+    is_vertex: jax.Array
+    pivot_x: jax.Array  # the mode's pivot: the vertex, or the edge's start
+    pivot_y: jax.Array
+    axis_x: jax.Array  # the edge's unit direction; 0 for a vertex
+    axis_y: jax.Array
+    signed_distance: jax.Array
+
+
+def _nearest(qx, qy, edges: list[_Edge], count, one) -> _Nearest:
+    """The boundary feature nearest (qx, qy): ``support._nearest_on_edges`` unrolled over the edges.
+
+    Same rule and tolerances: the nearest edges within ``_LENGTH_TOL``, of
+    them the first whose line the point is farthest outside of.
+    """
+    dist, offset, t_raw, t, cx, cy = [], [], [], [], [], []
+    for e in edges:
+        rx, ry = qx - e.sx, qy - e.sy
+        tr = jnp.where(e.proper, (rx * e.ux + ry * e.uy) / e.length, 0)
+        tc = jnp.clip(tr, 0, 1)
+        px, py = e.sx + tc * (e.ex - e.sx), e.sy + tc * (e.ey - e.sy)
+        d = _safe_sqrt((qx - px) ** 2 + (qy - py) ** 2)
+        dist.append(d)
+        offset.append(jnp.where(e.proper, rx * e.uy - ry * e.ux, d))
+        t_raw.append(tr)
+        t.append(tc)
+        cx.append(px)
+        cy.append(py)
+    dist, offset, t_raw, t, cx, cy = _materialize((dist, offset, t_raw, t, cx, cy), one)
+    min_dist = jnp.inf
+    inside = count >= 3
+    for e, d, off in zip(edges, dist, offset):
+        min_dist = jnp.minimum(min_dist, jnp.where(e.valid, d, jnp.inf))
+        inside = inside & (~e.proper | (off <= 0))
+    # (+inf for an empty polygon, kept out of the division for finite gradients.)
+    min_dist = jnp.where(count > 0, _materialize(jnp.where(count > 0, min_dist, 0), one), jnp.inf)
+    # argmax over the tied edges' offsets (the first maximum wins), as an
+    # index: selecting every field inside this serial chain would make XLA
+    # re-run the chain once per field.
+    best = -jnp.inf
+    chosen = jnp.zeros((), jnp.int32)
+    for k, e in enumerate(edges):
+        take = e.valid & (dist[k] <= min_dist + support._LENGTH_TOL) & (offset[k] > best)
+        best = jnp.where(take, offset[k], best)
+        chosen = jnp.where(take, k, chosen)
+    chosen = _materialize(chosen.astype(min_dist.dtype), one)
+    sel = None
+    for k, e in enumerate(edges):
+        fields = (t_raw[k], t[k], e.proper, e.sx, e.sy, e.ex, e.ey, e.ux, e.uy, cx[k], cy[k])
+        sel = fields if sel is None else tuple(jnp.where(chosen == k, new, old) for new, old in zip(fields, sel))
+    tr, tc, proper, sx, sy, ex, ey, ux, uy, px, py = sel
+    is_vertex = (tr <= support._VERTEX_T_TOL) | (tr >= 1 - support._VERTEX_T_TOL) | ~proper
+    at_start = tc < 0.5
+    return _Nearest(
+        px=px,
+        py=py,
+        is_vertex=is_vertex,
+        pivot_x=jnp.where(is_vertex & ~at_start, ex, sx),
+        pivot_y=jnp.where(is_vertex & ~at_start, ey, sy),
+        axis_x=jnp.where(is_vertex, 0, ux),
+        axis_y=jnp.where(is_vertex, 0, uy),
+        signed_distance=jnp.where(inside, -min_dist, min_dist),
+    )
+
+
+class _Mode(NamedTuple):
+    """The constraint of one step: pivot (qx, qy, 0) and unit hinge axis (ax, ay, 0), m.
+
+    The axis is zero for a vertex pivot; ``active`` is False for an empty
+    polygon (free fall).
+    """
+
+    qx: jax.Array
+    qy: jax.Array
+    ax: jax.Array
+    ay: jax.Array
     active: jax.Array
 
 
-def _arm(pos: jax.Array, mode: _Mode) -> jax.Array:
-    """Pivot-to-CoM vector normal to the hinge axis, (3,) m."""
-    rel = pos - mode.pivot
-    return rel - _dot(rel, mode.axis) * mode.axis
+def _arm(p, mode: _Mode):
+    """Pivot-to-CoM vector normal to the hinge axis, 3 components, m."""
+    rx, ry = p[0] - mode.qx, p[1] - mode.qy
+    along = rx * mode.ax + ry * mode.ay
+    return rx - along * mode.ax, ry - along * mode.ay, p[2]
 
 
-def _acceleration(pos: jax.Array, vel: jax.Array, mode: _Mode, gravity_vec: jax.Array) -> jax.Array:
-    """CoM acceleration under gravity and the link force, (3,) m/s^2."""
-    arm = _arm(pos, mode)
-    vel_normal = vel - _dot(vel, mode.axis) * mode.axis
-    arm_sq = _dot(arm, arm)
+def _acceleration(p, v, mode: _Mode, gravity):
+    """CoM acceleration under gravity and the link force, 3 components, m/s^2."""
+    arm = _arm(p, mode)
+    v_axis = v[0] * mode.ax + v[1] * mode.ay
+    vn = (v[0] - v_axis * mode.ax, v[1] - v_axis * mode.ay, v[2])
+    arm_sq = arm[0] * arm[0] + arm[1] * arm[1] + arm[2] * arm[2]
     usable = mode.active & (arm_sq > 0)
     # Link force per unit mass and arm length (positive pushes the CoM away
     # from the pivot) that keeps d^2/dt^2 |arm|^2 = 0.
-    push = -(_dot(arm, gravity_vec) + _dot(vel_normal, vel_normal)) / jnp.where(usable, arm_sq, 1)
-    return gravity_vec + jnp.where(usable, push, 0) * arm
+    push = -(-gravity * arm[2] + vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]) / jnp.where(usable, arm_sq, 1)
+    push = jnp.where(usable, push, 0)
+    return push * arm[0], push * arm[1], push * arm[2] - gravity
 
 
-def _project_velocity(pos: jax.Array, vel: jax.Array, mode: _Mode) -> jax.Array:
-    """Drop the velocity along the hinge axis and along the arm, (3,) m/s."""
-    radial = support._safe_unit(_arm(pos, mode), jnp.zeros_like(pos))
-    projected = vel - _dot(vel, mode.axis) * mode.axis
-    projected = projected - _dot(projected, radial) * radial
-    return jnp.where(mode.active, projected, vel)
+def _unit(x, y, z):
+    length = _safe_sqrt(x * x + y * y + z * z)
+    positive = length > 0
+    inv = jnp.where(positive, 1 / jnp.where(positive, length, 1), 0)
+    return x * inv, y * inv, z * inv
 
 
-def _project_position(pos: jax.Array, mode: _Mode, arm_length: jax.Array) -> jax.Array:
-    """Put the CoM back at ``arm_length`` from the pivot (or hinge line), (3,) m."""
-    rel = pos - mode.pivot
-    along = _dot(rel, mode.axis) * mode.axis
-    radial = support._safe_unit(rel - along, jnp.zeros_like(pos))
-    return jnp.where(mode.active, mode.pivot + along + arm_length * radial, pos)
+def _project_velocity(p, v, mode: _Mode):
+    """Drop the velocity along the hinge axis and along the arm, 3 components, m/s."""
+    radial = _unit(*_arm(p, mode))
+    v_axis = v[0] * mode.ax + v[1] * mode.ay
+    w = (v[0] - v_axis * mode.ax, v[1] - v_axis * mode.ay, v[2])
+    w_radial = w[0] * radial[0] + w[1] * radial[1] + w[2] * radial[2]
+    return tuple(jnp.where(mode.active, wi - w_radial * ri, vi) for wi, ri, vi in zip(w, radial, v))
 
 
-def _rk4_step(pos, vel, h, mode, gravity_vec):
+def _project_position(p, mode: _Mode, arm_length):
+    """Put the CoM back at ``arm_length`` from the pivot (or hinge line), 3 components, m."""
+    rx, ry = p[0] - mode.qx, p[1] - mode.qy
+    along = rx * mode.ax + ry * mode.ay
+    radial = _unit(rx - along * mode.ax, ry - along * mode.ay, p[2])
+    base = (mode.qx + along * mode.ax, mode.qy + along * mode.ay, 0)
+    return tuple(jnp.where(mode.active, bi + arm_length * ri, pi) for bi, ri, pi in zip(base, radial, p))
+
+
+def _axpy(a, x, y):
+    """y + a x over 3 components."""
+    return tuple(yi + a * xi for xi, yi in zip(x, y))
+
+
+def _rk4_step(p, v, h, mode, gravity, one):
     """One classical Runge-Kutta step of size h (s) in a fixed mode."""
 
     def accel(p, v):
-        return _acceleration(p, v, mode, gravity_vec)
+        return _acceleration(p, v, mode, gravity)
 
-    k1x, k1v = vel, accel(pos, vel)
-    k2x = vel + 0.5 * h * k1v
-    k2v = accel(pos + 0.5 * h * k1x, k2x)
-    k3x = vel + 0.5 * h * k2v
-    k3v = accel(pos + 0.5 * h * k2x, k3x)
-    k4x = vel + h * k3v
-    k4v = accel(pos + h * k3x, k4x)
-    pos = pos + (h / 6) * (k1x + 2 * k2x + 2 * k3x + k4x)
-    vel = vel + (h / 6) * (k1v + 2 * k2v + 2 * k3v + k4v)
-    return pos, vel
+    k1x, k1v = v, accel(p, v)
+    k1v = _materialize(k1v, one)
+    k2x = _axpy(0.5 * h, k1v, v)
+    k2v = accel(_axpy(0.5 * h, k1x, p), k2x)
+    k2v = _materialize(k2v, one)
+    k3x = _axpy(0.5 * h, k2v, v)
+    k3v = accel(_axpy(0.5 * h, k2x, p), k3x)
+    k3v = _materialize(k3v, one)
+    k4x = _axpy(h, k3v, v)
+    k4v = accel(_axpy(h, k3x, p), k4x)
+    p = tuple(pi + (h / 6) * (a + 2 * b + 2 * c + d) for pi, a, b, c, d in zip(p, k1x, k2x, k3x, k4x))
+    v = tuple(vi + (h / 6) * (a + 2 * b + 2 * c + d) for vi, a, b, c, d in zip(v, k1v, k2v, k3v, k4v))
+    return p, v
 
 
 def _hermite(pos0, vel0, pos1, vel1, h, s):
-    """Cubic Hermite position and velocity at fraction s of a step of h s.
+    """Cubic Hermite position and velocity at fraction s of a step of h s (one component).
 
     Matches position and velocity at both ends, so the error is O(h^4) in
     position (linear interpolation would be O(h^2), visible in the energy).
@@ -175,16 +321,16 @@ def _hermite(pos0, vel0, pos1, vel1, h, s):
     return pos, vel
 
 
-def _crossing_fraction(pos0, vel0, pos1, vel1, h, height):
+def _crossing_fraction(z0, vz0, z1, vz1, h, height):
     """Fraction of the step at which the Hermite height curve reaches height.
 
     Starts from the linear guess and takes two Newton steps; meaningful when
-    pos0[2] > height >= pos1[2].
+    z0 > height >= z1.
     """
-    drop = pos0[2] - pos1[2]
-    s = jnp.clip((pos0[2] - height) / jnp.where(drop > 0, drop, 1), 0, 1)
+    drop = z0 - z1
+    s = jnp.clip((z0 - height) / jnp.where(drop > 0, drop, 1), 0, 1)
     for _ in range(2):
-        z, vz = _hermite(pos0[2], vel0[2], pos1[2], vel1[2], h, s)
+        z, vz = _hermite(z0, vz0, z1, vz1, h, s)
         slope = vz * h  # dz/ds
         falling = slope < 0
         s = jnp.where(falling, s - (z - height) / jnp.where(falling, slope, -1), s)
@@ -226,86 +372,82 @@ def predict_fall(
         the polygon by more than this, m.
 
     Returns:
-      A ``FallPrediction``; its dtype follows the inputs.
+      A ``FallPrediction``; its dtype follows the inputs. Under ``jit``, a
+      caller that uses neither ``path_pos`` nor ``path_vel`` does not pay
+      for recording them (the scan's per-step outputs are dead code).
     """
     dtype = jnp.result_type(com_pos, com_vel, polygon, float)
     com_pos = jnp.asarray(com_pos, dtype)
     com_vel = jnp.asarray(com_vel, dtype)
     polygon = jnp.asarray(polygon, dtype)
     touchdown_height = jnp.asarray(touchdown_height, dtype)
-    gravity_vec = jnp.array([0.0, 0.0, -gravity], dtype)
     horizon = dt * n_steps
     end_time = jnp.asarray(horizon if max_time is None else jnp.minimum(max_time, horizon), dtype)
+    edges, count = _edge_list(polygon, polygon_mask)
+    active = count > 0
 
-    edges = support._polygon_edges(polygon, polygon_mask)
-    zero = jnp.zeros((), dtype)
+    def choose_mode(p, v, one):
+        root = jnp.sqrt(jnp.maximum(p[2], support._MIN_HEIGHT) / gravity)  # capture point xi = c + v / omega
+        near = _nearest(p[0] + v[0] * root, p[1] + v[1] * root, edges, count, one)
+        mode = _Mode(qx=near.pivot_x, qy=near.pivot_y, ax=near.axis_x, ay=near.axis_y, active=active)
+        return mode, near.signed_distance < -no_fall_margin, near
 
-    def choose_mode(pos, vel):
-        capture = support.capture_point(pos, vel, gravity)
-        near = support._nearest_on_edges(capture, edges)
-        vertex_pivot = polygon[near.vertex]
-        pivot_xy = jnp.where(near.is_vertex, vertex_pivot, edges.start[near.edge])
-        axis_xy = jnp.where(near.is_vertex, 0, edges.unit[near.edge])
-        mode = _Mode(
-            pivot=jnp.concatenate([pivot_xy, zero[None]]),
-            axis=jnp.concatenate([axis_xy, zero[None]]),
-            active=edges.count > 0,
-        )
-        recovered = near.signed_distance < -no_fall_margin
-        return mode, recovered, near
-
-    def step(carry, index):
-        pos, vel, time, done, fell, locked = carry
-        found, recovered, near = choose_mode(pos, vel)
+    def step(carry, schedule):
+        p, v, time, done, fell, locked = carry
+        start, h = schedule
+        one = 1 + 0 * p[2]  # for _materialize: traced, and shaped like the state
+        found, recovered, near = choose_mode(p, v, one)
         # Once the body tips about an edge it keeps that hinge (the capture point then only moves
         # along the edge normal); a vertex pivot hands over to the edge whose region the capture
         # point enters. Re-choosing a hinge every step would chatter between it and its end vertex.
-        mode = jax.tree.map(lambda held, new: jnp.where(locked.active, held, new), locked, found)
-        hinge = ~near.is_vertex & found.active
-        locked = jax.tree.map(
-            lambda held, new: jnp.where(locked.active, held, new),
-            locked,
-            _Mode(pivot=found.pivot, axis=found.axis, active=hinge),
-        )
-        # Step start from the index, not a running sum, and no sliver steps
-        # from roundoff at a max_time that is a multiple of dt.
-        start = index.astype(dtype) * dt
-        h = jnp.clip(end_time - start, 0, dt)
-        h = jnp.where(h > _MIN_STEP_FRACTION * dt, h, 0)
-        vel_start = _project_velocity(pos, vel, mode)
-        arm_length = support._safe_norm(_arm(pos, mode))
-        new_pos, new_vel = _rk4_step(pos, vel_start, h, mode, gravity_vec)
-        new_pos = _project_position(new_pos, mode, arm_length)
-        new_vel = _project_velocity(new_pos, new_vel, mode)
+        mode = _Mode(*(jnp.where(locked.active, held, new) for held, new in zip(locked, found)))
+        mode, p, v = _materialize((mode, p, v), one)
+        hinge = _Mode(found.qx, found.qy, found.ax, found.ay, ~near.is_vertex & found.active)
+        locked = _Mode(*(jnp.where(locked.active, held, new) for held, new in zip(locked, hinge)))
+        v_start = _materialize(_project_velocity(p, v, mode), one)
+        arm = _arm(p, mode)
+        arm_length = _safe_sqrt(arm[0] * arm[0] + arm[1] * arm[1] + arm[2] * arm[2])
+        new_p, new_v = _materialize(_rk4_step(p, v_start, h, mode, gravity, one), one)
+        new_p = _project_position(new_p, mode, arm_length)
+        new_v = _project_velocity(new_p, new_v, mode)
+        new_p, new_v = _materialize((new_p, new_v), one)
 
-        landed = new_pos[2] <= touchdown_height
-        fraction = _crossing_fraction(pos, vel_start, new_pos, new_vel, h, touchdown_height)
+        landed = new_p[2] <= touchdown_height
+        fraction = _crossing_fraction(p[2], v_start[2], new_p[2], new_v[2], h, touchdown_height)
         fraction = jnp.where(landed, fraction, 1)
-        new_pos, new_vel = _hermite(pos, vel_start, new_pos, new_vel, h, fraction)
+        fraction = _materialize(fraction, one)
+        ends = [_hermite(a, b, c, d, h, fraction) for a, b, c, d in zip(p, v_start, new_p, new_v)]
 
         advance = ~done & ~recovered & (h > 0)
-        pos = jnp.where(advance, new_pos, pos)
-        vel = jnp.where(advance, new_vel, vel)
+        p = tuple(jnp.where(advance, e[0], pi) for e, pi in zip(ends, p))
+        v = tuple(jnp.where(advance, e[1], vi) for e, vi in zip(ends, v))
         time = jnp.where(advance, start + fraction * h, time)
         fell = fell | (advance & landed)
         done = done | ~advance | landed
-        return (pos, vel, time, done, fell, locked), (pos, vel)
+        return (p, v, time, done, fell, locked), (p, v)
 
-    _, _, initial = choose_mode(com_pos, com_vel)
+    p0 = (com_pos[0], com_pos[1], com_pos[2])
+    v0 = (com_vel[0], com_vel[1], com_vel[2])
+    _, _, initial = choose_mode(p0, v0, 1 + 0 * p0[2])
     landed_at_start = com_pos[2] <= touchdown_height
-    unlocked = _Mode(pivot=jnp.zeros(3, dtype), axis=jnp.zeros(3, dtype), active=jnp.asarray(False))
-    carry = (com_pos, com_vel, zero, landed_at_start, landed_at_start, unlocked)
-    (final_pos, final_vel, time, _, falls, _), (path_pos, path_vel) = jax.lax.scan(
-        step, carry, jnp.arange(n_steps)
-    )
+    zero = jnp.zeros((), dtype)
+    unlocked = _Mode(zero, zero, zero, zero, jnp.asarray(False))
+    carry = (p0, v0, zero, landed_at_start, landed_at_start, unlocked)
+    # Step starts from the index, not a running sum, and no sliver steps from
+    # roundoff at a max_time that is a multiple of dt.
+    starts = jnp.arange(n_steps).astype(dtype) * dt
+    sizes = jnp.clip(end_time - starts, 0, dt)
+    sizes = jnp.where(sizes > _MIN_STEP_FRACTION * dt, sizes, 0)
+    (p, v, time, _, falls, _), (path_p, path_v) = jax.lax.scan(step, carry, (starts, sizes))
+    final_pos = jnp.stack(p)
     return FallPrediction(
         direction=_safe_angle(final_pos[:2] - com_pos[:2]),
         time=time,
         falls=falls,
         final_pos=final_pos,
-        final_vel=final_vel,
-        path_pos=jnp.concatenate([com_pos[None], path_pos]),
-        path_vel=jnp.concatenate([com_vel[None], path_vel]),
-        initial_pivot=initial.point,
+        final_vel=jnp.stack(v),
+        path_pos=jnp.concatenate([com_pos[None], jnp.stack(path_p, axis=-1)]),
+        path_vel=jnp.concatenate([com_vel[None], jnp.stack(path_v, axis=-1)]),
+        initial_pivot=jnp.stack([initial.px, initial.py]),
         initial_is_vertex=initial.is_vertex,
     )

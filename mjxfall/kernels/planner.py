@@ -225,6 +225,13 @@ def _direction(start, end):
 def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerConfig) -> Candidates:
     """Predict the fall of every candidate strategy (scores left at +inf).
 
+    The 42 pendulum solves of a push run as two batched solves, one per
+    phase: first from the control-trigger state on the current polygon (NA)
+    and on each stance sole alone (the tipping while a foot swings); then
+    from the end of a lift or a step's landing on the polygon after it
+    (2 lifts, 2 R A steps). Fewer, wider scans compile faster and run with
+    less per-step overhead than one scan per kind of candidate.
+
     Args:
       state: the robot at the control trigger.
       robot: robot parameters. config: planner parameters.
@@ -236,26 +243,31 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
     centers, yaws, contact = state.sole_centers, state.sole_yaws, state.in_contact
     dtype = c0.dtype
     both_down = contact[LEFT] & contact[RIGHT]
+    feet = jnp.arange(2)
+    swings = jnp.array([LEFT, RIGHT])
 
-    # No action: tip about the current polygon; this path also gives the
-    # state at the end of a lift, which starts on the same polygon.
-    na = _fall(c0, v0, centers, yaws, contact, robot, config)
+    def polygon(soles, touching):
+        return support_polygon(soles, yaws, robot.sole_half_extents, touching)
+
+    def fall(pos, vel, poly, mask):
+        return predict_fall(pos, vel, poly, mask, robot.touchdown_height, dt=config.dt, n_steps=config.n_steps)
+
+    # Phase 1, from the control trigger: [NA, stance sole for a left step, for a right step].
+    first_contact = jnp.stack([contact, feet == RIGHT, feet == LEFT])
+    first_poly, first_mask = jax.vmap(lambda touching: polygon(centers, touching))(first_contact)
+    first = jax.vmap(fall, in_axes=(None, None, 0, 0))(c0, v0, first_poly, first_mask)
+    na = jax.tree.map(lambda x: x[0], first)
+    tipping = jax.tree.map(lambda x: x[1:], first)  # (2,) swing foot [LEFT, RIGHT]
+
+    # Lifts start on the NA path, which tips on the same polygon until the foot is up.
     lift_pos, lift_vel = state_at(na.path_pos, na.path_vel, robot.lift_time, config.dt)
     lift_complete = ~(na.falls & (na.time <= robot.lift_time))
-
-    def lift(lifted):
-        stays = contact & (jnp.arange(2) != lifted)
-        after = _fall(lift_pos, lift_vel, centers, yaws, stays, robot, config)
-        return after
-
-    lifts = jax.vmap(lift)(jnp.array([LEFT, RIGHT]))
+    lift_poly, lift_mask = jax.vmap(lambda lifted: polygon(centers, contact & (feet != lifted)))(swings)
 
     # Steps: while the swing foot travels, the robot tips about the stance
     # sole alone; at landing the polygon becomes the hull of both soles.
-    def steps(swing):
+    def steps(swing, tip_path_pos, tip_path_vel, tip_falls, tip_time):
         stance = 1 - swing
-        stance_only = jnp.arange(2) == stance
-        tipping = _fall(c0, v0, centers, yaws, stance_only, robot, config)
         side = jnp.where(swing == LEFT, 1.0, -1.0).astype(dtype)
         targets = step_targets(centers[stance], yaws[stance], config.step_radii, side * config.step_angles)
 
@@ -265,19 +277,27 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
             duration = step_time(
                 displacement, robot.foot_jacobian, robot.leg_velocity_limits, robot.lift_time, robot.landing_time
             )
-            complete = ~(tipping.falls & (tipping.time <= duration)) & (duration < config.dt * config.n_steps)
+            complete = ~(tip_falls & (tip_time <= duration)) & (duration < config.dt * config.n_steps)
             allowed = allowable_step(target, centers[stance], yaws[stance], swing, robot.leg_spread, robot.min_foot_gap)
-            land_pos, land_vel = state_at(tipping.path_pos, tipping.path_vel, duration, config.dt)
-            landed_centers = centers.at[swing].set(target)
-            after = _fall(land_pos, land_vel, landed_centers, yaws, jnp.ones(2, bool), robot, config)
+            land_pos, land_vel = state_at(tip_path_pos, tip_path_vel, duration, config.dt)
+            land_poly, land_mask = polygon(centers.at[swing].set(target), jnp.ones(2, bool))
             valid = contact[stance] & allowed & complete
-            return target, duration, complete, valid, after
+            return target, duration, complete, valid, land_pos, land_vel, land_poly, land_mask
 
         return jax.vmap(one)(targets)
 
-    step_results = jax.vmap(steps)(jnp.array([LEFT, RIGHT]))
-    targets, durations, step_complete, step_valid, step_after = step_results
+    step_results = jax.vmap(steps)(swings, tipping.path_pos, tipping.path_vel, tipping.falls, tipping.time)
+    targets, durations, step_complete, step_valid, land_pos, land_vel, land_poly, land_mask = step_results
     n_step = 2 * targets.shape[1]
+
+    # Phase 2: [LL, LR, steps of the left foot, steps of the right foot].
+    flat = lambda x: x.reshape((n_step,) + x.shape[2:])  # noqa: E731
+    second = jax.vmap(fall)(
+        jnp.concatenate([jnp.stack([lift_pos, lift_pos]), flat(land_pos)]),
+        jnp.concatenate([jnp.stack([lift_vel, lift_vel]), flat(land_vel)]),
+        jnp.concatenate([lift_poly, flat(land_poly)]),
+        jnp.concatenate([lift_mask, flat(land_mask)]),
+    )
 
     nan2 = jnp.full((3, 2), jnp.nan, dtype)
     strategy = jnp.concatenate(
@@ -286,12 +306,12 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
             jnp.repeat(jnp.array([Strategy.STEP_LEFT, Strategy.STEP_RIGHT], jnp.int32), n_step // 2),
         ]
     )
-    final = jnp.concatenate([na.final_pos[None], lifts.final_pos, step_after.final_pos.reshape(n_step, 3)])
-    falls = jnp.concatenate([na.falls[None], lifts.falls, step_after.falls.reshape(n_step)])
+    final = jnp.concatenate([na.final_pos[None], second.final_pos])
+    falls = jnp.concatenate([na.falls[None], second.falls])
     switch = jnp.concatenate(
         [jnp.zeros(1, dtype), jnp.full(2, robot.lift_time, dtype), durations.reshape(n_step).astype(dtype)]
     )
-    time = jnp.concatenate([na.time[None], robot.lift_time + lifts.time, switch[3:] + step_after.time.reshape(n_step)])
+    time = jnp.concatenate([na.time[None], switch[1:] + second.time])
     complete = jnp.concatenate([jnp.ones(1, bool), jnp.full(2, lift_complete), step_complete.reshape(n_step)])
     valid = jnp.concatenate([jnp.ones(1, bool), jnp.full(2, lift_complete & both_down), step_valid.reshape(n_step)])
     direction = jax.vmap(lambda end: _direction(c0, end))(final)
