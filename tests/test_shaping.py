@@ -100,21 +100,6 @@ def objects():
     return jnp.asarray(np.broadcast_to(OBJECTS, (B,) + OBJECTS.shape).copy())
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _no_cache_writes():
-    """Read the persistent cache but write nothing new to it in this module.
-
-    Late in the whole suite's process, XLA:CPU aborts (SIGABRT inside
-    ``executable.serialize()``) while writing the shaping pass 2's cache
-    entry; the same write succeeds in a fresh process (this file alone, or a
-    sweep), so the programs still reach the cache from those.
-    """
-    keep = jax.config.jax_persistent_cache_min_compile_time_secs
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1e9)
-    yield
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", keep)
-
-
 @pytest.fixture(scope="module")
 def variants(mx, robot, pushes, objects, config):
     vals = V.validate_variants(mx, robot, pushes, objects, config, default_planner_config(), robot.planner_params())
