@@ -47,7 +47,6 @@ import argparse
 import json
 import os
 import pathlib
-import platform
 import statistics
 import subprocess
 import sys
@@ -63,6 +62,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks import numpy_planner  # noqa: E402
+from benchmarks._machine import count_files, machine_info  # noqa: E402
 from mjxfall.kernels.pendulum import predict_fall  # noqa: E402
 from mjxfall.kernels.planner import PLANNER_DEFAULTS, make_planner_config  # noqa: E402
 from mjxfall.kernels.push import Push, plan_push  # noqa: E402
@@ -182,49 +182,6 @@ def make_kernel(objects, robot, config):
 
 
 # ---------------------------------------------------------------------------
-# Machine
-
-
-def machine_info() -> dict:
-    cpu = "unknown"
-    try:
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        cpu = platform.processor() or "unknown"
-    dev = jax.devices()[0]
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except AttributeError:
-        affinity = os.cpu_count()
-    return dict(
-        platform=dev.platform,
-        device_kind=dev.device_kind,
-        device_count=jax.device_count(),
-        cpu_model=cpu,
-        cpu_count=os.cpu_count(),
-        cpus_usable=affinity,
-        jax_version=jax.__version__,
-        jaxlib_version=_jaxlib_version(),
-        numpy_version=np.__version__,
-        python_version=platform.python_version(),
-        hostname=platform.node(),
-        xla_flags=os.environ.get("XLA_FLAGS", ""),
-    )
-
-
-def _jaxlib_version():
-    try:
-        import jaxlib
-
-        return jaxlib.__version__
-    except Exception:  # pragma: no cover
-        return None
-
-
-# ---------------------------------------------------------------------------
 # Compile-time probes
 
 
@@ -250,17 +207,13 @@ def _compile_probe(args) -> None:
     print("COMPILE_PROBE " + json.dumps(out), flush=True)
 
 
-def _count_files(folder: pathlib.Path) -> int:
-    return sum(1 for p in folder.rglob("*") if p.is_file()) if folder.exists() else 0
-
-
 def cached_compile(args, call_batch: int) -> dict:
     """Two fresh processes compiling with the persistent cache in --cache-dir."""
     cache = pathlib.Path(args.cache_dir).resolve()
     cache.mkdir(parents=True, exist_ok=True)
     results = []
     for attempt in ("populate", "warm"):
-        before = _count_files(cache)
+        before = count_files(cache)
         cmd = [sys.executable, "-m", "benchmarks.planner", "--compile-probe", "--cache-dir", str(cache),
                "--call-batch", str(call_batch), "--scene", str(args.scene), "--seed", str(args.seed)]
         cmd += ["--shard"] if args.shard else []
@@ -269,7 +222,7 @@ def cached_compile(args, call_batch: int) -> dict:
         if proc.returncode != 0 or not line:
             raise RuntimeError(f"compile probe failed ({proc.returncode}): {proc.stderr[-2000:]}")
         entry = json.loads(line[0].split(" ", 1)[1])
-        entry.update(process=attempt, cache_files_before=before, cache_files_after=_count_files(cache))
+        entry.update(process=attempt, cache_files_before=before, cache_files_after=count_files(cache))
         results.append(entry)
     return dict(cache_dir=str(cache), call_batch=call_batch, method="two fresh child processes", runs=results)
 

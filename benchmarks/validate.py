@@ -90,12 +90,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib.metadata
 import json
 import math
 import os
 import pathlib
-import platform
 import statistics
 import subprocess
 import sys
@@ -114,6 +112,7 @@ import mujoco.rollout  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
+from benchmarks._machine import count_files, machine_info  # noqa: E402
 from mjxfall.kernels.planner import default_planner_config  # noqa: E402
 from mjxfall.kernels.push import Push  # noqa: E402
 from mjxfall.robot import load_robot, nominal_data  # noqa: E402
@@ -762,13 +761,9 @@ def _compile_probe(args) -> None:
     print("COMPILE_PROBE " + json.dumps(out), flush=True)
 
 
-def _count_files(folder: pathlib.Path) -> int:
-    return sum(1 for p in folder.rglob("*") if p.is_file()) if folder.exists() else 0
-
-
 def cached_compile(args, call_batch: int, files_before_main: int) -> dict:
     cache = pathlib.Path(args.cache_dir).resolve()
-    before = _count_files(cache)
+    before = count_files(cache)
     cmd = [sys.executable, str(pathlib.Path(__file__).resolve()), "--compile-probe", "--cache-dir", str(cache),
            "--call-batch", str(call_batch), "--spec", str(args.spec), "--horizon", str(args.horizon),
            "--touchdown-margin", str(args.touchdown_margin), "--scene", str(args.scene), "--seed", str(args.seed)]
@@ -781,43 +776,12 @@ def cached_compile(args, call_batch: int, files_before_main: int) -> dict:
     entry = json.loads(line[0].split(" ", 1)[1])
     entry.update(process="warm (fresh child process)", process_wall_s=wall, call_batch=call_batch,
                  cache_dir=str(cache), cache_files_before_main=files_before_main,
-                 cache_files_before_probe=before, cache_files_after_probe=_count_files(cache))
+                 cache_files_before_probe=before, cache_files_after_probe=count_files(cache))
     return entry
 
 
 # ---------------------------------------------------------------------------
 # Machine and output
-
-
-def _version(name):
-    try:
-        return importlib.metadata.version(name)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
-def machine_info() -> dict:
-    cpu = "unknown"
-    try:
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        cpu = platform.processor() or "unknown"
-    dev = jax.devices()[0]
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover
-        usable = os.cpu_count()
-    return dict(
-        platform=dev.platform, device_kind=dev.device_kind, device_count=jax.device_count(),
-        cpu_model=cpu, cpu_count=os.cpu_count(), cpus_usable=usable,
-        jax_version=jax.__version__, jaxlib_version=_version("jaxlib"), mujoco_version=mujoco.__version__,
-        mujoco_mjx_version=_version("mujoco-mjx"), numpy_version=np.__version__,
-        python_version=platform.python_version(), hostname=platform.node(),
-        xla_flags=os.environ.get("XLA_FLAGS", ""),
-    )
 
 
 def _rate(x):
@@ -983,9 +947,9 @@ def main(argv=None) -> int:
     if args.cache_dir:
         cache = pathlib.Path(args.cache_dir).resolve()
         cache.mkdir(parents=True, exist_ok=True)
-        files_before = _count_files(cache)
+        files_before = count_files(cache)
         _enable_cache(str(cache))
-    machine = machine_info()
+    machine = machine_info("mujoco", "mujoco-mjx")
     batches = sorted(args.batch or (GPU_BATCHES if machine["platform"] == "gpu" else CPU_BATCHES))
     setup = Setup(args.spec, args.horizon, args.touchdown_margin, args.scene)
     print(f"{setup.robot.name}: {setup.n_steps} steps of {setup.dt * 1e3:g} ms, batches {batches}, "

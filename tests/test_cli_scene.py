@@ -79,14 +79,21 @@ def test_readme_planner_example_runs_and_is_right():
     exec(compile(example, "README.md", "exec"), namespace)
     plans = namespace["plans"]
     assert plans.plan.strategy.shape == (12,)
-    import mjxfall
-
-    # Row 0 is the 450 N forward push that `make demo` draws: the same plan, one push at a time.
-    single = mjxfall.plan_push(
-        jax.tree.map(lambda a: a[0], namespace["pushes"]), namespace["objects"], namespace["robot"], namespace["config"]
-    )
-    assert int(single.plan.chosen) == int(plans.plan.chosen[0])
     assert bool(np.all(np.asarray(plans.trigger.falls)))
+    # Every row's choice is the decision rule (DESIGN 3.6) applied to its own candidates, in NumPy
+    # (the batched kernel against one push at a time is tests/test_planner.py's).
+    plan = jax.tree.map(np.asarray, plans.plan)
+    for row in range(12):
+        score, steady = plan.candidates.score[row], bool(plan.steady[row])
+        lifts = np.where((np.arange(score.size) >= 1) & (np.arange(score.size) < 3), score, np.inf)
+        if plan.unavoidable[row] or (steady and score[0] <= 1.0):
+            expect = 0
+        elif steady and lifts.min() <= 1.0:
+            expect = int(np.argmin(lifts))
+        else:
+            expect = int(np.argmin(score))
+        assert int(plan.chosen[row]) == expect, row
+        assert int(plan.strategy[row]) == int(plan.candidates.strategy[row, expect])
 
 
 def test_readme_kernel_example_runs_and_is_right():

@@ -7,7 +7,7 @@ import pytest
 
 from mjxfall.kernels.angles import wrap_angle
 from mjxfall.kernels.pendulum import predict_fall
-from mjxfall.kernels.planner import RobotState, default_planner_config, plan_fall, state_at
+from mjxfall.kernels.planner import default_planner_config, plan_fall, state_at
 from mjxfall.kernels.push import Push, plan_push, to_control_trigger
 from mjxfall.kernels.robot_params import LEFT, RIGHT
 from mjxfall.kernels.strategies import Strategy

@@ -64,14 +64,6 @@ B = 4
 OBJECTS = np.array([[0.80, 0.05, 0.15, 1.0], [0.15, -0.85, 0.15, 1.0]], np.float32)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _keep_trace_count():
-    """Leave ``validate.TRACE_COUNT`` as found: tests/test_validate.py counts its own pass-2 traces."""
-    before = V.TRACE_COUNT
-    yield
-    V.TRACE_COUNT = before
-
-
 @pytest.fixture(scope="module")
 def robot():
     return load_robot(None, ASIMO_SPEC)

@@ -65,6 +65,12 @@ TD_TOL = 0.020  # s, No Action pass 2 vs pass 1
 DIR_TOL = math.radians(2.0)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _count_pass2_traces():
+    """Count this module's pass-2 traces only (autouse: set up before the other fixtures)."""
+    V.TRACE_COUNT = 0
+
+
 @pytest.fixture(scope="module")
 def robot():
     return load_robot(None, ASIMO_SPEC)

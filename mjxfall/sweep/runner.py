@@ -17,7 +17,6 @@ simulated) beside the planner's choice.
 from __future__ import annotations
 
 import dataclasses
-import os
 import pathlib
 import time
 from typing import Optional
@@ -30,7 +29,7 @@ import pandas as pd
 from mjxfall import store
 from mjxfall.kernels.push import plan_push
 from mjxfall.kernels.strategies import Strategy
-from mjxfall.sweep.devices import enable_compilation_cache, local_devices, shard_batch
+from mjxfall.sweep.devices import enable_compilation_cache, shard_batch
 from mjxfall.sweep.grid import Shard, first_push_id, push_grid
 from mjxfall.sweep.sweep_config import ResolvedSweep, model_spec_path
 
@@ -71,24 +70,42 @@ def _planner_config(variant: dict, reach_factor: float):
     return PlannerSettings(**fields).to_config(reach_factor)
 
 
+_ROBOTS: dict = {}
+
+
+def _robot_and_mjx_model(spec_path: str, with_mjx: bool):
+    """The robot and its MJX model, loaded once per spec file (and its mtime) in a process.
+
+    The robot is a static argument of the compiled MJX passes, compared by
+    identity: sweeps of different configs in one process (a notebook, a Ray
+    worker, the tests) reuse the compiled programs only if they share it.
+    """
+    from mjxfall.robot import load_robot
+
+    path = pathlib.Path(spec_path).resolve()
+    key = (str(path), path.stat().st_mtime_ns)
+    entry = _ROBOTS.get(key)
+    if entry is None:
+        entry = _ROBOTS[key] = [load_robot(None, path), None]
+    if with_mjx and entry[1] is None:
+        from mujoco import mjx
+
+        entry[1] = mjx.put_model(entry[0].mj_model)
+    return entry[0], (entry[1] if with_mjx else None)
+
+
 def context(config: ResolvedSweep, model: int, scene: int) -> _Context:
     key = (config.sha256, model, scene)
     ctx = _CONTEXTS.get(key)
     if ctx is not None:
         return ctx
-    from mjxfall.robot import load_robot
-
-    robot = load_robot(None, model_spec_path(config, model))
+    robot, mx = _robot_and_mjx_model(str(model_spec_path(config, model)), config.tier in ("validate", "oracle"))
     reach = float(config.data["scenes"][scene]["reach_factor"])
     planners = [_planner_config(v, reach) for v in config.data["planner_variants"]]
-    mx = None
     rollouts = []
-    if config.tier in ("validate", "oracle"):
-        from mujoco import mjx
-
+    if mx is not None:
         from mjxfall.sim.rollout import make_rollout_config
 
-        mx = mjx.put_model(robot.mj_model)
         r = config.data["rollout"]
         rollouts = [
             make_rollout_config(
