@@ -240,3 +240,17 @@ def test_ray_backend_gives_the_local_dataset(plan_dataset, plan_config, workdir)
     rc = main(["sweep", str(plan_config), "--out", str(out), "--quiet", "--backend", "ray", "--ray-cpus", "2"])
     assert rc == 0
     pd.testing.assert_frame_equal(store.read_dataset(plan_dataset), store.read_dataset(out))
+
+
+def test_sweeps_of_different_configs_share_the_robot_and_mjx_model(plan_config, workdir):
+    """The robot is a static argument of the MJX passes (compared by identity): two configs of one model
+    share it, and its MJX model, so that a second sweep in a process reuses the first one's compiled passes."""
+    from mjxfall.sweep import runner
+    from mjxfall.sweep.sweep_config import load_sweep
+
+    plan, validate = load_sweep(plan_config), load_sweep(plan_config, tier="validate")
+    other = load_sweep(_write(workdir, "plan_other.toml", PLAN_TOML.replace("1.0e7", "600.0")), tier="oracle")
+    assert len({plan.sha256, validate.sha256, other.sha256}) == 3
+    a, b, c = (runner.context(cfg, 0, 0) for cfg in (plan, validate, other))
+    assert a.robot is b.robot is c.robot
+    assert a.mx is None and b.mx is not None and b.mx is c.mx
