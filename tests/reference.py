@@ -76,3 +76,18 @@ def scores(theta, regions, w1=0.5):
     s2 = np.abs(wrap(flat[:, 0] - (start[order] + w / 2))) / (w / 2)
     out = np.where(w >= TWO_PI - 1e-9, 0.0, w1 * s1 + (1 - w1) * s2)
     return out.reshape(theta.shape)
+
+
+def chosen_candidate(score, steady, unavoidable):
+    """The candidate the decision procedure picks (DESIGN 3.6) from one push's (C,) scores.
+
+    Candidate 0 is No Action, 1 and 2 the lifts, the rest steps: No Action when
+    the fall is unavoidable or steady and already safe; else the best safe lift
+    of a steady fall; else the lowest score.
+    """
+    score = np.asarray(score)
+    if unavoidable or (steady and score[0] <= 1):
+        return 0
+    if steady and score[1:3].min() <= 1:
+        return 1 + int(np.argmin(score[1:3]))
+    return int(np.argmin(score))

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from mjxfall.cli import main
+from tests.reference import chosen_candidate
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 BUNDLED = ROOT / "sweeps" / "figure1_scene.toml"
@@ -84,14 +85,7 @@ def test_readme_planner_example_runs_and_is_right():
     # (the batched kernel against one push at a time is tests/test_planner.py's).
     plan = jax.tree.map(np.asarray, plans.plan)
     for row in range(12):
-        score, steady = plan.candidates.score[row], bool(plan.steady[row])
-        lifts = np.where((np.arange(score.size) >= 1) & (np.arange(score.size) < 3), score, np.inf)
-        if plan.unavoidable[row] or (steady and score[0] <= 1.0):
-            expect = 0
-        elif steady and lifts.min() <= 1.0:
-            expect = int(np.argmin(lifts))
-        else:
-            expect = int(np.argmin(score))
+        expect = chosen_candidate(plan.candidates.score[row], bool(plan.steady[row]), bool(plan.unavoidable[row]))
         assert int(plan.chosen[row]) == expect, row
         assert int(plan.strategy[row]) == int(plan.candidates.strategy[row, expect])
 

@@ -13,6 +13,7 @@ from mjxfall.kernels.robot_params import LEFT, RIGHT
 from mjxfall.kernels.strategies import Strategy
 from mjxfall.kernels.support import nearest_boundary_point, support_polygon, capture_point
 from mjxfall.robot import asimo_like_params
+from tests.reference import chosen_candidate
 
 ROBOT = asimo_like_params()
 CONFIG = default_planner_config()
@@ -182,12 +183,7 @@ def test_decision_rules_hold_on_random_pushes(random_batch):
         if plan.unavoidable[i]:
             assert plan.chosen[i] == 0 and plan.strategy[i] == Strategy.NO_ACTION
             continue
-        if trig.steady[i] and score[i, 0] <= 1:
-            want = 0
-        elif trig.steady[i] and score[i, 1:3].min() <= 1:
-            want = 1 + int(np.argmin(score[i, 1:3]))
-        else:
-            want = int(np.argmin(score[i]))
+        want = chosen_candidate(score[i], trig.steady[i], False)
         assert plan.chosen[i] == want
         assert plan.candidates.valid[i, plan.chosen[i]]
         assert plan.candidates.complete[i, plan.chosen[i]]  # an incomplete step is never chosen

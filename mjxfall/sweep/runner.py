@@ -17,6 +17,7 @@ simulated) beside the planner's choice.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import pathlib
 import time
 from typing import Optional
@@ -70,11 +71,9 @@ def _planner_config(variant: dict, reach_factor: float):
     return PlannerSettings(**fields).to_config(reach_factor)
 
 
-_ROBOTS: dict = {}
-
-
-def _robot_and_mjx_model(spec_path: str, with_mjx: bool):
-    """The robot and its MJX model, loaded once per spec file (and its mtime) in a process.
+@functools.lru_cache(maxsize=None)
+def _load_robot(spec_path: str, mtime_ns: int):
+    """The robot of a spec file, loaded once per file version in a process.
 
     The robot is a static argument of the compiled MJX passes, compared by
     identity: sweeps of different configs in one process (a notebook, a Ray
@@ -82,16 +81,14 @@ def _robot_and_mjx_model(spec_path: str, with_mjx: bool):
     """
     from mjxfall.robot import load_robot
 
-    path = pathlib.Path(spec_path).resolve()
-    key = (str(path), path.stat().st_mtime_ns)
-    entry = _ROBOTS.get(key)
-    if entry is None:
-        entry = _ROBOTS[key] = [load_robot(None, path), None]
-    if with_mjx and entry[1] is None:
-        from mujoco import mjx
+    return load_robot(None, spec_path)
 
-        entry[1] = mjx.put_model(entry[0].mj_model)
-    return entry[0], (entry[1] if with_mjx else None)
+
+@functools.lru_cache(maxsize=None)
+def _mjx_model(robot):
+    from mujoco import mjx
+
+    return mjx.put_model(robot.mj_model)
 
 
 def context(config: ResolvedSweep, model: int, scene: int) -> _Context:
@@ -99,7 +96,9 @@ def context(config: ResolvedSweep, model: int, scene: int) -> _Context:
     ctx = _CONTEXTS.get(key)
     if ctx is not None:
         return ctx
-    robot, mx = _robot_and_mjx_model(str(model_spec_path(config, model)), config.tier in ("validate", "oracle"))
+    spec = model_spec_path(config, model).resolve()
+    robot = _load_robot(str(spec), spec.stat().st_mtime_ns)
+    mx = _mjx_model(robot) if config.tier in ("validate", "oracle") else None
     reach = float(config.data["scenes"][scene]["reach_factor"])
     planners = [_planner_config(v, reach) for v in config.data["planner_variants"]]
     rollouts = []
