@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # Every GPU figure in benchmarks/README.md from one command, on a machine with JAX (CUDA)
 # and the project's dependencies importable (PYTHONPATH=$PWD); results go under $OUT
-# (default benchmarks/results/gpu). Parts: planner, sweep, validate (default: all).
+# (default benchmarks/results/gpu). Parts: planner, sweep, validate, profile (default: all).
 #
 #   OUT=/tmp/gpu benchmarks/gpu.sh planner sweep
 set -uo pipefail
 out=${OUT:-benchmarks/results/gpu}
 mkdir -p "$out"
 parts=("$@")
-[ ${#parts[@]} -eq 0 ] && parts=(planner sweep validate)
+[ ${#parts[@]} -eq 0 ] && parts=(planner sweep validate profile)
 mjxfall() { python -c 'import sys; from mjxfall.cli import main; sys.exit(main(sys.argv[1:]))' "$@"; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
 
@@ -56,6 +56,9 @@ PY
     python -m benchmarks.validate --batch 8192 16384 --c-max-batch 8192 \
       --cache-dir .cache/jax-bench --time-budget-s "${VALIDATE_BUDGET_S:-420}" \
       --out "$out/validate-gpu.json" ;;
-  *) echo "unknown part: $part (planner, sweep, validate)" >&2; exit 2 ;;
+  profile)
+    # Where the bare step's time goes: model variants (fewer pairs, fewer iterations, no contact) vs C.
+    python -m benchmarks.contact_profile --batch 8192 --out "$out/contact-profile-gpu.json" ;;
+  *) echo "unknown part: $part (planner, sweep, validate, profile)" >&2; exit 2 ;;
   esac
 done
