@@ -115,19 +115,22 @@ def test_gradients_finite_away_from_edges(scenes):
     def total(objects, theta):
         return jnp.sum(mjxfall.score_directions(theta, _regions(objects)))
 
+    # jit: compiled once per shape (eager, every op of the gradient compiles and dispatches on its own)
+    grad_both = jax.jit(jax.grad(total, argnums=(0, 1)))
     theta = jnp.asarray(THETA[::997], jnp.float32)
     for scene in scenes[:6]:
-        g_obj, g_theta = jax.grad(total, argnums=(0, 1))(jnp.asarray(scene), theta)
+        g_obj, g_theta = grad_both(jnp.asarray(scene), theta)
         assert np.all(np.isfinite(np.asarray(g_obj))) and np.all(np.isfinite(np.asarray(g_theta)))
     # The width term is smooth in the object's position: check one derivative by central differences.
     scene = jnp.asarray(scenes[1])
     t = jnp.asarray([float(THETA[1234])])
     eps = 1e-3
-    g = jax.grad(lambda o: total(o, t))(scene)
+    g = jax.jit(jax.grad(lambda o: total(o, t)))(scene)
     with jax.enable_x64(True):
         s64 = jnp.asarray(scenes[1], jnp.float64)
         bump = jnp.zeros_like(s64).at[0, 0].set(eps)
-        fd = (total(s64 + bump, t.astype(jnp.float64)) - total(s64 - bump, t.astype(jnp.float64))) / (2 * eps)
+        total64 = jax.jit(total)
+        fd = (total64(s64 + bump, t.astype(jnp.float64)) - total64(s64 - bump, t.astype(jnp.float64))) / (2 * eps)
     assert float(g[0, 0]) == pytest.approx(float(fd), rel=2e-2, abs=2e-3)
 
 
