@@ -19,7 +19,11 @@ C, and their ratio:
   (kinematics, CRB, factorisation, integration).
 
 Variants change the physics (a robot without contacts falls through the
-floor); they are a profile, not a model to use. Every environment starts at
+floor); they are a profile, not a model to use. How much each changes it is
+measured too: the distance between the root's final position under the
+variant and under the full model, both in C from the same starts, beside
+the distance between MJX's and C's final root on the same variant (the
+float32 and chaos floor under it). Every environment starts at
 the nominal pose with its trunk at a push's impulse velocity (the pushed
 start of ``benchmarks/validate.py``), zero control, in MJX and in C alike.
 Compilation is excluded (all variants are compiled first, in parallel
@@ -28,7 +32,8 @@ warm-up, ``block_until_ready`` before the clock is read. Prints a table and
 writes JSON.
 
     python -m benchmarks.contact_profile --batch 8192 --out $OUT/contact-profile-gpu.json   # GPU
-    .venv/bin/python -m benchmarks.contact_profile --batch 64 --horizon 0.25                  # this CPU
+    .venv/bin/python -m benchmarks.contact_profile --batch 64              # this CPU
+    .venv/bin/python -m benchmarks.contact_profile --no-mjx --batch 1024   # C only: rates, deviations
 """
 
 from __future__ import annotations
@@ -95,31 +100,39 @@ def pushed_states(setup: VB.Setup, model: mujoco.MjModel, qvel: np.ndarray) -> n
     return states
 
 
-def time_c(model: mujoco.MjModel, states: np.ndarray, n_steps: int, nthread: int, chunk: int, repeats: int) -> dict:
-    """``mujoco.rollout`` of every start (n, nstate), zero control; median wall seconds of ``repeats`` passes."""
+def time_c(model: mujoco.MjModel, states: np.ndarray, n_steps: int, nthread: int, chunk: int,
+           repeats: int) -> tuple[dict, np.ndarray]:
+    """``mujoco.rollout`` of every start (n, nstate), zero control.
+
+    Returns the median wall seconds of ``repeats`` passes (after a warm-up
+    pass) and the final states (n, nstate).
+    """
     datas = [mujoco.MjData(model) for _ in range(nthread)]
+    final = np.empty_like(states)
     with mujoco.rollout.Rollout(nthread=nthread if nthread > 1 else 0) as pool:
         def one_pass():
             t0 = time.perf_counter()
             for lo in range(0, states.shape[0], chunk):
                 init = states[lo:lo + chunk]
-                pool.rollout(model, datas, init, np.zeros((init.shape[0], 1, model.nu)), nstep=n_steps,
-                             initial_warmstart=np.zeros((init.shape[0], model.nv)))
+                out, _ = pool.rollout(model, datas, init, np.zeros((init.shape[0], 1, model.nu)), nstep=n_steps,
+                                      initial_warmstart=np.zeros((init.shape[0], model.nv)))
+                final[lo:lo + chunk] = out[:, -1]
             return time.perf_counter() - t0
 
         one_pass()  # warm-up (thread start, first-touch allocations)
         times = [one_pass() for _ in range(max(repeats, 1))]
-    return dict(median_s=statistics.median(times), pass_times_s=times)
+    return dict(median_s=statistics.median(times), pass_times_s=times), final
 
 
-def time_mjx(compiled, mx, d0, repeats: int) -> dict:
-    jax.block_until_ready(compiled(mx, d0))  # warm-up
+def time_mjx(compiled, mx, d0, repeats: int) -> tuple[dict, np.ndarray]:
+    """Median wall seconds of ``repeats`` calls (after a warm-up call) and the final qpos (batch, nq)."""
+    final = jax.block_until_ready(compiled(mx, d0))  # warm-up
     times = []
     for _ in range(max(repeats, 1)):
         t0 = time.perf_counter()
         jax.block_until_ready(compiled(mx, d0))
         times.append(time.perf_counter() - t0)
-    return dict(median_s=statistics.median(times), pass_times_s=times)
+    return dict(median_s=statistics.median(times), pass_times_s=times), np.asarray(final.qpos, np.float64)
 
 
 def main(argv=None) -> int:
@@ -131,8 +144,11 @@ def main(argv=None) -> int:
     parser.add_argument("--c-threads", type=int, default=os.cpu_count(), help="MuJoCo C rollout threads")
     parser.add_argument("--c-max-batch", type=int, default=8192, help="most environments the C rollout is timed on")
     parser.add_argument("--c-chunk", type=int, default=2048, help="environments per mujoco.rollout call")
+    parser.add_argument("--no-mjx", action="store_true",
+                        help="MuJoCo C only (its rates and deviations; no MJX compile)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/contact-profile-<platform>.json)")
+    parser.add_argument("--out", default=None,
+                        help="JSON path (default benchmarks/results/contact-profile-<platform>.json)")
     args = parser.parse_args(argv)
     for name in args.variants:
         if name not in VARIANTS:
@@ -165,44 +181,71 @@ def main(argv=None) -> int:
         return name, compiled, time.perf_counter() - t0
 
     compiled = {}
-    with concurrent.futures.ThreadPoolExecutor(len(models)) as pool:
-        for name, fn, seconds in pool.map(compile_one, models):
-            compiled[name] = (fn, seconds)
+    if not args.no_mjx:
+        with concurrent.futures.ThreadPoolExecutor(len(models)) as pool:
+            for name, fn, seconds in pool.map(compile_one, models):
+                compiled[name] = (fn, seconds)
 
     rows = []
     n_c = min(batch, args.c_max_batch)
+    root = 1 + setup.robot.root_qpos_adr  # the root position in a FULLPHYSICS row (time first)
+    c_final_full = None
     for name, model in models.items():
         mx, d0 = starts[name]
-        t_mjx = time_mjx(compiled[name][0], mx, d0, args.repeats)
         qvel = np.asarray(d0.qvel[:n_c], np.float64)
-        t_c = time_c(model, pushed_states(setup, model, qvel), n_steps, args.c_threads, args.c_chunk, args.repeats)
-        d = mjx.make_data(mx)
-        impl = getattr(d, "_impl", None)
+        t_c, c_final = time_c(model, pushed_states(setup, model, qvel), n_steps, args.c_threads, args.c_chunk,
+                              args.repeats)
+        if name == "full":
+            c_final_full = c_final
+        impl = getattr(mjx.make_data(mx), "_impl", None)
         row = dict(
             variant=name, npair=int(model.npair), iterations=int(model.opt.iterations),
             ls_iterations=int(model.opt.ls_iterations), disableflags=int(model.opt.disableflags),
             ncon=int(impl.contact.dist.shape[0]) if impl is not None else None,
             nefc=int(impl.efc_J.shape[0]) if impl is not None else None,
-            compile_s=compiled[name][1], mjx=t_mjx, c=dict(t_c, envs_timed=n_c),
-            mjx_env_steps_per_s=batch * n_steps / t_mjx["median_s"],
-            c_env_steps_per_s=n_c * n_steps / t_c["median_s"],
+            c=dict(t_c, envs_timed=n_c), c_env_steps_per_s=n_c * n_steps / t_c["median_s"],
         )
-        row["mjx_over_c"] = row["mjx_env_steps_per_s"] / row["c_env_steps_per_s"]
+        if c_final_full is not None:
+            # how far the variant's robot ends up from the full model's, in C: the physics each lever gives up
+            dev = np.linalg.norm(c_final[:, root:root + 3] - c_final_full[:, root:root + 3], axis=1)
+            row.update(c_root_deviation_m=dict(median=float(np.median(dev)), p95=float(np.percentile(dev, 95)),
+                                               max=float(dev.max())))
+        if not args.no_mjx:
+            t_mjx, qpos = time_mjx(compiled[name][0], mx, d0, args.repeats)
+            row.update(compile_s=compiled[name][1], mjx=t_mjx, mjx_env_steps_per_s=batch * n_steps / t_mjx["median_s"])
+            # MJX (float32) against C (float64) on the same variant: the floor under the deviations above
+            adr = setup.robot.root_qpos_adr
+            dev = np.linalg.norm(qpos[:n_c, adr:adr + 3] - c_final[:, root:root + 3], axis=1)
+            row.update(mjx_vs_c_root_deviation_m=dict(median=float(np.median(dev)), p95=float(np.percentile(dev, 95)),
+                                                      max=float(dev.max())))
+            row["mjx_over_c"] = row["mjx_env_steps_per_s"] / row["c_env_steps_per_s"]
         rows.append(row)
-        print(f"  {name:14s} MJX {row['mjx_env_steps_per_s']:>12,.0f}  C {row['c_env_steps_per_s']:>12,.0f}  "
-              f"MJX/C {row['mjx_over_c']:5.2f}", flush=True)
+        mjx_part = "" if args.no_mjx else f"MJX {row['mjx_env_steps_per_s']:>12,.0f}  "
+        ratio = "" if args.no_mjx else f"  MJX/C {row['mjx_over_c']:5.2f}"
+        print(f"  {name:14s} {mjx_part}C {row['c_env_steps_per_s']:>12,.0f}{ratio}", flush=True)
 
     full = next((r for r in rows if r["variant"] == "full"), rows[0])
+
+    def cell(r, key, fmt):
+        return format(r[key], fmt) if key in r else "-"
+
     print(f"\nbare MJX scan, {batch:,} envs x {n_steps} steps, pushed starts; C: {args.c_threads} threads on "
-          f"{n_c:,} envs; device {machine['device_kind']}")
-    header = f"{'variant':14s} {'pairs':>5s} {'ncon':>5s} {'nefc':>5s} {'iter/ls':>7s} {'MJX env-steps/s':>16s} " \
-             f"{'x full':>7s} {'C env-steps/s':>14s} {'MJX/C':>6s} {'compile s':>9s}"
-    print(header)
+          f"{n_c:,} envs; device {machine['device_kind']}; root dev = C final root position vs full's, "
+          f"MJX-C dev = MJX's vs C's on the same variant (m, median / max)")
+    print(f"{'variant':14s} {'pairs':>5s} {'ncon':>5s} {'nefc':>5s} {'iter/ls':>7s} {'MJX env-steps/s':>16s} "
+          f"{'x full':>7s} {'C env-steps/s':>14s} {'MJX/C':>6s} {'compile s':>9s} {'root dev m':>13s} "
+          f"{'MJX-C dev m':>13s}")
     for r in rows:
+        speedup = (f"{r['mjx_env_steps_per_s'] / full['mjx_env_steps_per_s']:7.2f}"
+                   if "mjx_env_steps_per_s" in r and "mjx_env_steps_per_s" in full else f"{'-':>7s}")
+        dev = r.get("c_root_deviation_m")
+        dev_text = f"{dev['median']:.3f} / {dev['max']:.3f}" if dev else "-"
+        floor = r.get("mjx_vs_c_root_deviation_m")
+        floor_text = f"{floor['median']:.3f} / {floor['max']:.3f}" if floor else "-"
         print(f"{r['variant']:14s} {r['npair']:5d} {r['ncon'] or 0:5d} {r['nefc'] or 0:5d} "
-              f"{r['iterations']:>3d}/{r['ls_iterations']:<3d} {r['mjx_env_steps_per_s']:16,.0f} "
-              f"{r['mjx_env_steps_per_s'] / full['mjx_env_steps_per_s']:7.2f} {r['c_env_steps_per_s']:14,.0f} "
-              f"{r['mjx_over_c']:6.2f} {r['compile_s']:9.1f}")
+              f"{r['iterations']:>3d}/{r['ls_iterations']:<3d} {cell(r, 'mjx_env_steps_per_s', '16,.0f'):>16s} "
+              f"{speedup} {r['c_env_steps_per_s']:14,.0f} {cell(r, 'mjx_over_c', '6.2f'):>6s} "
+              f"{cell(r, 'compile_s', '9.1f'):>9s} {dev_text:>13s} {floor_text:>13s}")
     report = dict(benchmark="contact_profile", command=" ".join(sys.argv), machine=machine, batch=batch,
                   n_steps=n_steps, c_threads=args.c_threads, seed=args.seed, rows=rows,
                   elapsed_s=time.perf_counter() - t_start)

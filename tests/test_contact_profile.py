@@ -5,7 +5,8 @@ tests/test_benchmark_validate.py checks against C.
 
 1. ``soles_only`` keeps the two sole pairs; ``newton_1x1`` and the disable
    flags are set on a copy, never on the robot's own model;
-2. ``pushed_states`` gives each start the nominal pose and its own qvel;
+2. ``pushed_states`` gives each start the nominal pose and its own qvel,
+   and ``time_c`` (threads, chunks) ends where one plain rollout does;
 3. from pushed standing starts only the soles touch the floor, so over 20
    steps ``soles_only`` rolls out exactly as ``full`` in C (to 1e-12), while
    ``no_contact`` falls freely: the trunk drops by the Euler integrator's
@@ -78,6 +79,10 @@ def test_pushed_states_carry_pose_and_velocity(setup, starts):
 def test_soles_only_is_exact_while_standing_and_no_contact_falls(setup, starts):
     z = 1 + setup.robot.root_qpos_adr + 2  # trunk height in a FULLPHYSICS row (time first)
     full = _final_states(setup.mj_model, CP.pushed_states(setup, setup.mj_model, starts))
+    timing, timed_final = CP.time_c(setup.mj_model, CP.pushed_states(setup, setup.mj_model, starts), N_STEPS,
+                                    nthread=2, chunk=2, repeats=1)  # the benchmark's own C runner, in chunks of 2
+    np.testing.assert_array_equal(timed_final, full)
+    assert timing["median_s"] > 0
     soles_model = CP.variant_model(setup, "soles_only")
     soles = _final_states(soles_model, CP.pushed_states(setup, soles_model, starts))
     free_model = CP.variant_model(setup, "no_contact")
