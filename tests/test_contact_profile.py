@@ -5,14 +5,14 @@ tests/test_benchmark_validate.py checks against C.
 
 1. ``soles_only`` keeps the two sole pairs; ``newton_1x1`` and the disable
    flags are set on a copy, never on the robot's own model;
-2. ``pushed_states`` gives each start the nominal pose and its own qvel,
-   and ``time_c`` (threads, chunks) ends where one plain rollout does;
-3. from pushed standing starts only the soles touch the floor, so over 20
-   steps ``soles_only`` rolls out exactly as ``full`` in C (to 1e-12), while
-   ``no_contact`` falls freely: the trunk drops by the Euler integrator's
-   g dt^2 N (N + 1) / 2 (to 0.1 mm),
-   at least 1 cm more than ``full``'s, whose legs sag under zero control
-   but whose feet the floor holds.
+2. ``pushed_states`` gives each start the nominal pose and its own qvel;
+3. the benchmark's C runner ``time_c`` (2 threads, chunks of 2) ends where
+   one plain rollout does; from pushed standing starts only the soles touch
+   the floor, so over 20 steps ``soles_only`` rolls out exactly as ``full``
+   (to 1e-12), while ``no_contact`` falls freely: the trunk drops by the
+   Euler integrator's g dt^2 N (N + 1) / 2 (to 0.1 mm), at least 1 cm more
+   than ``full``'s, whose legs sag under zero control but whose feet the
+   floor holds.
 """
 
 from __future__ import annotations
