@@ -53,7 +53,6 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import mujoco.rollout  # noqa: E402
 import numpy as np  # noqa: E402
@@ -167,12 +166,10 @@ def main(argv=None) -> int:
     starts = {}
     for name, model in models.items():
         mx = mjx.put_model(model)
-        d0 = mjx.make_data(mx).replace(qpos=jnp.asarray(setup.robot.nominal_qpos, jnp.float32))
-        d0 = jax.tree.map(lambda x: jnp.array(jnp.broadcast_to(x, (batch,) + x.shape)), d0)
-        starts[name] = (mx, VB.pushed_initial_data(setup, pushes, d0))
+        starts[name] = (mx, VB.pushed_initial_data(setup, pushes, VB.bare_initial_data(setup, batch, mx)))
 
-    print(f"{setup.robot.name}: {n_steps} steps, batch {batch:,}, variants {', '.join(models)}; "
-          f"compiling in {len(models)} threads", flush=True)
+    print(f"{setup.robot.name}: {n_steps} steps, batch {batch:,}, variants {', '.join(models)}"
+          + ("" if args.no_mjx else f"; compiling in {len(models)} threads"), flush=True)
 
     def compile_one(name):
         t0 = time.perf_counter()
@@ -197,12 +194,11 @@ def main(argv=None) -> int:
                               args.repeats)
         if name == "full":
             c_final_full = c_final
-        impl = getattr(mjx.make_data(mx), "_impl", None)
+        ncon, nefc = VB.mjx_sizes(mjx.make_data(mx))
         row = dict(
             variant=name, npair=int(model.npair), iterations=int(model.opt.iterations),
             ls_iterations=int(model.opt.ls_iterations), disableflags=int(model.opt.disableflags),
-            ncon=int(impl.contact.dist.shape[0]) if impl is not None else None,
-            nefc=int(impl.efc_J.shape[0]) if impl is not None else None,
+            ncon=ncon, nefc=nefc,
             c=dict(t_c, envs_timed=n_c), c_env_steps_per_s=n_c * n_steps / t_c["median_s"],
         )
         if c_final_full is not None:

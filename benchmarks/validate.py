@@ -177,13 +177,7 @@ class Setup:
             ls_iterations=int(m.opt.ls_iterations), cone=str(mujoco.mjtCone(m.opt.cone).name),
             nstate=int(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)),
         )
-        impl = getattr(d0, "_impl", None)
-        for key, attr in (("mjx_ncon", "contact"), ("mjx_nefc", "efc_J")):
-            try:
-                x = getattr(impl, attr)
-                info[key] = int((x.dist if attr == "contact" else x).shape[0])
-            except Exception:  # pragma: no cover - MJX internals differ between versions
-                info[key] = None
+        info["mjx_ncon"], info["mjx_nefc"] = mjx_sizes(d0)
         info["bare_carry_bytes_per_env"] = _tree_bytes(d0)
         info["pass1_carry_bytes_per_env"] = _tree_bytes(
             rollout._initial_carry_jit(self.mx, self.robot, int(self.objects.shape[0]), self.config))
@@ -191,6 +185,19 @@ class Setup:
             rollout._initial_carry_jit(self.mx, self.robot, int(self.objects.shape[0]), self.config)))
         info["bare_carry_leaves"] = len(jax.tree.leaves(d0))
         return info
+
+
+def mjx_sizes(d) -> tuple[int | None, int | None]:
+    """(contacts, constraint rows) that MJX allocates per step for ``d``'s model; None where unknown."""
+    impl = getattr(d, "_impl", None)
+    sizes = []
+    for attr in ("contact", "efc_J"):
+        try:
+            x = getattr(impl, attr)
+            sizes.append(int((x.dist if attr == "contact" else x).shape[0]))
+        except Exception:  # pragma: no cover - MJX internals differ between versions
+            sizes.append(None)
+    return sizes[0], sizes[1]
 
 
 def _tree_bytes(tree) -> int:
@@ -252,9 +259,14 @@ def make_bare_rollout(n_steps: int):
     return jax.jit(run)
 
 
-def bare_initial_data(setup: Setup, batch: int):
-    """A batch of ``mjx.Data`` at the nominal pose, at rest, zero ctrl (the same start as pass 1)."""
-    d0 = mjx.make_data(setup.mx).replace(qpos=jnp.asarray(setup.robot.nominal_qpos, jnp.float32))
+def bare_initial_data(setup: Setup, batch: int, mx=None):
+    """A batch of ``mjx.Data`` at the nominal pose, at rest, zero ctrl (the same start as pass 1).
+
+    ``mx``: the MJX model to make the data for (default ``setup.mx``; another
+    model of the same robot, e.g. a variant with fewer contact pairs).
+    """
+    d0 = mjx.make_data(setup.mx if mx is None else mx).replace(
+        qpos=jnp.asarray(setup.robot.nominal_qpos, jnp.float32))
     return jax.tree.map(lambda x: jnp.array(jnp.broadcast_to(x, (batch,) + x.shape)), d0)
 
 
