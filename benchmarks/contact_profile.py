@@ -156,7 +156,7 @@ def main(argv=None) -> int:
     t_start = time.perf_counter()
     machine = machine_info("mujoco", "mujoco-mjx")
     batch = args.batch or (8192 if machine["platform"] == "gpu" else 64)
-    setup = VB.Setup(horizon=args.horizon)
+    setup = VB.Setup(max_time=args.horizon)
     n_steps = setup.n_steps
     pushes = VB.push_chunk(VB.make_pushes(batch, setup.com_height, args.seed), 0, batch, batch)
     out = pathlib.Path(args.out or ROOT / "benchmarks" / "results" / f"contact-profile-{machine['platform']}.json")

@@ -21,12 +21,11 @@ Prints a table and writes JSON.
 Method:
 - Model: the robot of ``--spec`` (default ``models/asimo_like.toml``) through
   ``mjxfall.robot.load_robot``; MJX model ``mjx.put_model(robot.mj_model)``.
-- Steps: ``make_rollout_config(dt, horizon=--horizon, touchdown_margin=
-  --touchdown-margin)``'s ``n_steps`` (default 1.0 s + 0 s = 200 steps of the
-  model's 5 ms). Bare MJX and C run exactly that many steps. Pass 1 and pass 2
-  each scan that many steps for every environment (an environment that has
-  touched down, diverged or, in pass 2, reached the end of the horizon is
-  frozen but its step is still computed under ``vmap``), so env-steps =
+- Steps: ``make_rollout_config(dt, max_time=--max-time)``'s ``n_steps``
+  (default 1.0 s = 200 steps of the model's 5 ms). Bare MJX and C run exactly
+  that many steps. Pass 1 and pass 2 each scan that many steps for every
+  environment (an environment that is at rest or diverged is frozen but its
+  step is still computed under ``vmap``), so env-steps =
   batch x n_steps per pass; the share of steps that advanced a live
   environment is reported as "active %". validate() counts 2 x n_steps per
   push (pass 1 + pass 2).
@@ -79,7 +78,7 @@ Method:
 
 Run from the repository root:
 
-    python -m benchmarks.validate --batch 16 64 --horizon 0.25                     # CPU, tiny
+    python -m benchmarks.validate --batch 16 64 --max-time 0.25                    # CPU, tiny
     python -m benchmarks.validate --batch 1024 4096 16384 65536 --cache-dir .cache/jax-bench --out $OUT/validate-gpu.json
     python benchmarks/validate.py ...                                              # the same
 
@@ -117,6 +116,7 @@ from mjxfall.kernels.planner import default_planner_config  # noqa: E402
 from mjxfall.kernels.push import Push  # noqa: E402
 from mjxfall.robot import load_robot, nominal_data  # noqa: E402
 from mjxfall.sim import outcomes, rollout  # noqa: E402
+from mjxfall.sim import pass2 as P2  # noqa: E402
 from mjxfall.sim import validate as V  # noqa: E402
 
 DEFAULT_SPEC = ROOT / "models" / "asimo_like.toml"
@@ -146,7 +146,7 @@ LABELS = {
 class Setup:
     """Robot, MJX model, rollout/planner configs, scene objects and pushes for one benchmark."""
 
-    def __init__(self, spec=DEFAULT_SPEC, horizon: float = 1.0, touchdown_margin: float = 0.0,
+    def __init__(self, spec=DEFAULT_SPEC, max_time: float = 1.0,
                  scene=DEFAULT_SCENE, rollout_overrides: dict | None = None, objects=None):
         self.spec = pathlib.Path(spec)
         self.robot = load_robot(None, self.spec)
@@ -154,7 +154,7 @@ class Setup:
         self.mx = mjx.put_model(self.mj_model)
         self.tables = outcomes.geom_tables(self.robot)
         self.dt = float(self.mj_model.opt.timestep)
-        self.config = rollout.make_rollout_config(self.dt, horizon=horizon, touchdown_margin=touchdown_margin,
+        self.config = rollout.make_rollout_config(self.dt, horizon=max_time, max_time=max_time,
                                                   **(rollout_overrides or {}))
         self.n_steps = int(self.config.n_steps)
         self.planner_config = default_planner_config()
@@ -342,7 +342,7 @@ def run_plan(setup: Setup, p1, objects):
 
 
 def run_pass2(setup: Setup, pushes: Push, objects, p1, plans):
-    return V.pass2(setup.mx, setup.robot, pushes, objects, p1, plans, setup.config, setup.tables)
+    return P2.pass2(setup.mx, setup.robot, pushes, objects, p1, plans, setup.config, tables=setup.tables)
 
 
 def run_validate(setup: Setup, pushes: Push, objects):
@@ -429,7 +429,7 @@ class _Recorder:
 @contextlib.contextmanager
 def recording():
     """Record the arguments of the sim's main jits (pass 1's scan, the planner, pass 2's scan)."""
-    targets = [(rollout, "_run_jit", "pass1"), (V, "_plan_batch_jit", "planner"), (V, "_pass2_jit", "pass2")]
+    targets = [(rollout, "_run_jit", "pass1"), (V, "_plan_batch_jit", "planner"), (P2, "_pass2_jit", "pass2")]
     recs = {}
     for mod, attr, key in targets:
         recs[key] = _Recorder(getattr(mod, attr))
@@ -739,7 +739,7 @@ def _compile_probe(args) -> None:
     """Child: first calls of every program at one batch with the persistent cache; prints JSON."""
     t_start = time.perf_counter()
     _enable_cache(args.cache_dir)
-    setup = Setup(args.spec, args.horizon, args.touchdown_margin, args.scene)
+    setup = Setup(args.spec, args.max_time, args.scene)
     t_setup = time.perf_counter() - t_start
     pushes = push_chunk(make_pushes(args.call_batch, setup.com_height, args.seed), 0, args.call_batch, args.call_batch)
     objects = batch_objects(setup, args.call_batch)
@@ -777,8 +777,8 @@ def cached_compile(args, call_batch: int, files_before_main: int) -> dict:
     cache = pathlib.Path(args.cache_dir).resolve()
     before = count_files(cache)
     cmd = [sys.executable, str(pathlib.Path(__file__).resolve()), "--compile-probe", "--cache-dir", str(cache),
-           "--call-batch", str(call_batch), "--spec", str(args.spec), "--horizon", str(args.horizon),
-           "--touchdown-margin", str(args.touchdown_margin), "--scene", str(args.scene), "--seed", str(args.seed)]
+           "--call-batch", str(call_batch), "--spec", str(args.spec), "--max-time", str(args.max_time),
+           "--scene", str(args.scene), "--seed", str(args.seed)]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env={**os.environ})
     wall = time.perf_counter() - t0
@@ -924,8 +924,7 @@ def main(argv=None) -> int:
                         help=f"batch sizes (default {GPU_BATCHES} on GPU, {CPU_BATCHES} on CPU)")
     parser.add_argument("--spec", default=str(DEFAULT_SPEC), help="robot spec TOML")
     parser.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene TOML (objects)")
-    parser.add_argument("--horizon", type=float, default=1.0, help="rollout horizon, s")
-    parser.add_argument("--touchdown-margin", type=float, default=0.0, help="s simulated after touchdown")
+    parser.add_argument("--max-time", type=float, default=1.0, help="rollout length (the cap), s")
     parser.add_argument("--max-call-batch", type=int, default=65536, help="most environments per call (chunking)")
     parser.add_argument("--repeats", type=int, default=3, help="timed passes per program (median reported)")
     parser.add_argument("--max-timing-s", type=float, default=10.0,
@@ -963,7 +962,7 @@ def main(argv=None) -> int:
         _enable_cache(str(cache))
     machine = machine_info("mujoco", "mujoco-mjx")
     batches = sorted(args.batch or (GPU_BATCHES if machine["platform"] == "gpu" else CPU_BATCHES))
-    setup = Setup(args.spec, args.horizon, args.touchdown_margin, args.scene)
+    setup = Setup(args.spec, args.max_time, args.scene)
     print(f"{setup.robot.name}: {setup.n_steps} steps of {setup.dt * 1e3:g} ms, batches {batches}, "
           f"device {machine['device_kind']}", flush=True)
     pushes_all = make_pushes(max(batches), setup.com_height, args.seed)
@@ -977,7 +976,7 @@ def main(argv=None) -> int:
         load_average_start=[round(x, 2) for x in load_start],
         model=setup.model_info(),
         config=dict(
-            n_steps=setup.n_steps, horizon_s=args.horizon, touchdown_margin_s=args.touchdown_margin,
+            n_steps=setup.n_steps, max_time_s=args.max_time,
             control_every=setup.config.control_every, scene=setup.scene, objects=setup.objects.tolist(),
             seed=args.seed, max_call_batch=args.max_call_batch, repeats=args.repeats, max_timing_s=args.max_timing_s,
             c_threads=args.c_threads, c_max_batch=args.c_max_batch, c_chunk=args.c_chunk, c_repeats=args.c_repeats,

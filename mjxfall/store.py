@@ -33,11 +33,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from mjxfall._io import atomic_path, write_text_atomic
+from mjxfall.sim.outcomes import STATUS_LABELS  # noqa: F401  (re-exported: the labels of *_status)
 
 MANIFEST = "_mjxfall.json"
 META_KEY = b"mjxfall"
 PARTITIONS = ("model", "scene", "planner_variant")
-STATUS_LABELS = ("ok", "no_fall", "diverged", "unavoidable")  # index = mjxfall.sim.outcomes.Status
 
 
 class StoreError(ValueError):
@@ -59,19 +59,36 @@ _SIM = ("validate", "oracle")
 _PLAN_ONLY = ("plan",)
 
 
+_STATUS_TEXT = ("fell (touchdown), caught (fall trigger, then standing at rest), no_fall (no fall trigger, "
+                "standing at rest), delayed (neither fallen nor standing at rest by the cap), diverged, "
+                "unavoidable (fell; no safe fall region)")
+
+
 def _outcome_columns(prefix: str, who: str) -> list[Column]:
     return [
-        Column(f"{prefix}_status", _S, "", f"{who}: ok, no_fall (recovered), diverged, unavoidable (no safe region)", _SIM),
-        Column(f"{prefix}_fell", _B, "", f"{who}: touchdown within the horizon", _SIM),
+        Column(f"{prefix}_status", _S, "", f"{who}: {_STATUS_TEXT}", _SIM),
+        Column(f"{prefix}_fell", _B, "", f"{who}: touchdown before the end of the rollout", _SIM),
+        Column(f"{prefix}_caught", _B, "", f"{who}: status caught", _SIM),
         Column(f"{prefix}_safe", _B, "", f"{who}: fell, hit nothing, did not diverge", _SIM),
-        Column(f"{prefix}_hit", _B, "", f"{who}: some object was hit", _SIM),
+        Column(f"{prefix}_harmless", _B, "", f"{who}: hit nothing, and neither delayed nor diverged", _SIM),
+        Column(f"{prefix}_hit", _B, "", f"{who}: some object was hit (checked every step to the end)", _SIM),
         Column(f"{prefix}_hit_object", _I32, "", f"{who}: index of the first object hit in the scene, -1 if none", _SIM),
         Column(f"{prefix}_hit_object_name", _S, "", f"{who}: name of the first object hit, empty if none", _SIM),
+        Column(f"{prefix}_hit_body_name", _S, "", f"{who}: robot body that hit it first, empty if none", _SIM),
         Column(f"{prefix}_hit_time_s", _F64, "s", f"{who}: time of the first hit from the push start, NaN if none", _SIM),
+        Column(f"{prefix}_hit_speed_mps", _F64, "m/s", f"{who}: speed of the hitting body towards the object at the "
+               "first hit, NaN if none", _SIM),
+        Column(f"{prefix}_hit_energy_j", _F64, "J", f"{who}: the robot's kinetic energy at the first hit, NaN if none",
+               _SIM),
         Column(f"{prefix}_touchdown_time_s", _F64, "s", f"{who}: touchdown time from the push start, NaN without", _SIM),
         Column(f"{prefix}_direction_deg", _F64, "deg",
                f"{who}: actual fall direction (CoM ground projection, control trigger to touchdown), NaN without", _SIM),
+        Column(f"{prefix}_end_time_s", _F64, "s", f"{who}: when the rollout stopped (at rest, diverged or the cap)", _SIM),
+        Column(f"{prefix}_at_rest", _B, "", f"{who}: the rollout ended at rest (not at the cap)", _SIM),
     ]
+
+
+_ORACLE = ("oracle",)
 
 
 #: Every column a dataset may hold, in order (partition columns excluded).
@@ -109,27 +126,42 @@ COLUMNS: tuple[Column, ...] = tuple(
         Column("candidate_valid", pa.list_(_B), "", "every candidate's validity"),
         *_outcome_columns("baseline", "MJX pass 1, no controller (No Action)"),
         *_outcome_columns("controller", "MJX pass 2, the plan executed"),
-        Column("rescued", _B, "", "baseline hit an object, the controller hit none (a safe fall or a caught one)",
-               _SIM),
+        Column("rescued", _B, "", "baseline hit an object, the controller is harmless (fell without a hit, or "
+               "caught)", _SIM),
         Column("harmed", _B, "", "baseline hit no object, the controller hit one", _SIM),
-        Column("prediction_error_deg", _F64, "deg", "wrap(predicted - controller actual direction), NaN unless both", _SIM),
-        Column("oracle_n_valid", _I32, "", "oracle: valid candidates, each simulated in MJX (foot placement only)", ("oracle",)),
-        Column("oracle_n_safe", _I32, "", "oracle: harmless candidates (no object hit, no divergence: a safe fall "
-               "or a caught one)", ("oracle",)),
-        Column("oracle_any_safe", _B, "", "oracle: some candidate is harmless", ("oracle",)),
+        Column("prediction_error_deg", _F64, "deg", "wrap(predicted - controller actual direction) of the chosen "
+               "strategy, NaN unless both", _SIM),
+        Column("na_prediction_error_deg", _F64, "deg", "wrap(No Action predicted - baseline actual direction), NaN "
+               "unless both", _SIM),
+        Column("oracle_n_simulated", _I32, "", "oracle: candidates simulated in MJX (every one the executor can "
+               "run, the planner's rejected ones included)", _ORACLE),
+        Column("oracle_n_planner_valid", _I32, "", "oracle: candidates the planner allowed", _ORACLE),
+        Column("oracle_n_harmless", _I32, "", "oracle: harmless candidates (no hit, neither delayed nor diverged)",
+               _ORACLE),
+        Column("oracle_any_harmless", _B, "", "oracle: some candidate is harmless", _ORACLE),
+        Column("rescuable", _B, "", "oracle: the baseline hit an object and some candidate is harmless", _ORACLE),
         Column("oracle_best_candidate", _I32, "", "oracle: best candidate (harmless, lowest actual score), -1 if none "
-               "valid", ("oracle",)),
-        Column("oracle_best_strategy", _S, "", "oracle: strategy of the best candidate, empty if none", ("oracle",)),
-        Column("oracle_step_target_x_m", _F64, "m", "oracle: best candidate's step target x, NaN unless a step", ("oracle",)),
-        Column("oracle_step_target_y_m", _F64, "m", "oracle: best candidate's step target y, NaN unless a step", ("oracle",)),
-        Column("oracle_best_safe", _B, "", "oracle: the best candidate is harmless", ("oracle",)),
-        Column("planner_choice_safe", _B, "", "oracle: the planner's chosen candidate, simulated, is harmless", ("oracle",)),
+               "simulated", _ORACLE),
+        Column("oracle_best_strategy", _S, "", "oracle: strategy of the best candidate, empty if none", _ORACLE),
+        Column("oracle_step_target_x_m", _F64, "m", "oracle: best candidate's step target x, NaN unless a step", _ORACLE),
+        Column("oracle_step_target_y_m", _F64, "m", "oracle: best candidate's step target y, NaN unless a step", _ORACLE),
+        Column("oracle_best_harmless", _B, "", "oracle: the best candidate is harmless", _ORACLE),
+        Column("oracle_best_rejected", _S, "", "oracle: why the planner rejected the best candidate, empty if it "
+               "allowed it", _ORACLE),
+        Column("planner_choice_harmless", _B, "", "oracle: the planner's chosen candidate, simulated, is harmless",
+               _ORACLE),
+        Column("planner_regret", _B, "", "oracle: the planner's choice is harmful while some candidate is harmless",
+               _ORACLE),
+        Column("oracle_candidate_status", pa.list_(_S), "", "oracle: every candidate's status (empty: not simulated)",
+               _ORACLE),
         Column("oracle_candidate_direction_deg", pa.list_(_F32), "deg", "oracle: every candidate's MJX fall "
-               "direction (NaN without a fall)", ("oracle",)),
+               "direction (NaN without a fall)", _ORACLE),
         Column("oracle_candidate_score", pa.list_(_F32), "", "oracle: score of every candidate's actual direction "
-               "(0 caught, inf invalid or diverged)", ("oracle",)),
-        Column("oracle_candidate_safe", pa.list_(_B), "", "oracle: every candidate's harmlessness in MJX", ("oracle",)),
-        Column("oracle_candidate_hit", pa.list_(_B), "", "oracle: every candidate hit an object in MJX", ("oracle",)),
+               "(0 caught, inf not simulated, delayed or diverged)", _ORACLE),
+        Column("oracle_candidate_harmless", pa.list_(_B), "", "oracle: every candidate's harmlessness in MJX", _ORACLE),
+        Column("oracle_candidate_hit", pa.list_(_B), "", "oracle: every candidate hit an object in MJX", _ORACLE),
+        Column("oracle_candidate_rejected", pa.list_(_S), "", "oracle: why the planner rejected each candidate "
+               "(single_support, stance_off_floor, not_allowable, incomplete; empty if allowed)", _ORACLE),
     ]
 )
 

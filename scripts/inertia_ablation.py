@@ -126,7 +126,7 @@ def main(argv=None) -> int:
     ap.add_argument("--directions", type=int, default=12, help="ring set: push directions, evenly spaced")
     ap.add_argument("--forces", type=float, nargs="+", default=[420.0], help="ring set: N")
     ap.add_argument("--horizon", type=float, default=1.5, help="s")
-    ap.add_argument("--margin", type=float, default=0.15, help="s simulated after touchdown")
+    ap.add_argument("--max-time", type=float, default=None, help="the rollout cap, s (default horizon + 1.5)")
     ap.add_argument("--out", default=str(ROOT / "out" / "inertia_ablation.json"))
     ap.add_argument("--cache", default=str(ROOT / ".cache" / "jax"), help="JAX persistent compilation cache")
     args = ap.parse_args(argv)
@@ -144,8 +144,7 @@ def main(argv=None) -> int:
         objs = RING_OBJECTS
     pushes = push_batch(robot, push_list)
     objects = jnp.asarray(np.asarray(objs, np.float32))
-    config = rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=args.horizon,
-                                         touchdown_margin=args.margin)
+    config = rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=args.horizon, max_time=args.max_time)
     t0 = time.time()
     vals = V.validate_variants(mx, robot, pushes, objects, config, default_planner_config(), robot.planner_params())
     vals = {k: jax.tree.map(np.asarray, v) for k, v in vals.items()}  # (tree.map would sort the keys)

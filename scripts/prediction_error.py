@@ -92,7 +92,7 @@ def main(argv=None) -> int:
 
     out = jax.tree.map(np.asarray, p1.outcome)
     ctrl = np.asarray(p1.control_triggered)
-    ok = ctrl & out.fell & (out.status == Status.OK)
+    ok = ctrl & out.fell & (out.status == Status.FELL)
     pred = np.asarray(plans.candidates.direction[:, 0])
     pred_time = np.asarray(plans.candidates.time[:, 0])
     pred_falls = np.asarray(plans.candidates.falls[:, 0])

@@ -279,46 +279,158 @@ def _hits(flags, depth=None, geom=None, body=None):
     return outcomes.ObjectHits(hit=flags, sphere=jnp.zeros(n, jnp.int32), depth=depth, geom=geom, body=body)
 
 
+def _read(time, com, touchdown, hits, speed=None, energy=0.0, resting=False, standing=False):
+    n = hits.hit.shape[0]
+    return outcomes.Readout(
+        time=jnp.asarray(time, jnp.float32), com=jnp.asarray(com, jnp.float32), touchdown=jnp.asarray(touchdown),
+        hits=hits, approach_speed=jnp.asarray(speed if speed is not None else np.zeros(n), jnp.float32),
+        energy=jnp.asarray(energy, jnp.float32), resting=jnp.asarray(resting), standing=jnp.asarray(standing))
+
+
+REST = 3  # steps of rest that make "at rest" in these tests
+
+
+def _update(mon, *args, active=True, **kwargs):
+    return outcomes.update_monitor(mon, _read(*args, **kwargs), jnp.asarray(active), REST)
+
+
 def test_monitor_records_the_first_hit_and_touchdown():
     mon = outcomes.init_monitor(3)
     com = jnp.array([0.1, 0.0, 0.6])
-    mon = outcomes.update_monitor(mon, 0.1, com, False, _hits([False, False, False]), True)
-    assert not bool(mon.hit) and int(mon.hit_object) == -1
-    # Two objects at once: the deeper one is the first hit.
-    mon = outcomes.update_monitor(mon, 0.2, com, False, _hits([False, True, True], depth=[0, 0.01, 0.03]), True)
+    mon = _update(mon, 0.1, com, False, _hits([False, False, False]))
+    assert not bool(mon.hit) and int(mon.hit_object) == -1 and np.isnan(float(mon.hit_speed))
+    # Two objects at once: the deeper one is the first hit, with its approach speed and the energy then.
+    mon = _update(mon, 0.2, com, False, _hits([False, True, True], depth=[0, 0.01, 0.03]), speed=[0.0, 0.4, 1.5],
+                  energy=12.5)
     assert int(mon.hit_object) == 2 and int(mon.hit_geom) == 12 and int(mon.hit_body) == 22 and float(mon.hit_time) == pytest.approx(0.2)
+    assert float(mon.hit_speed) == pytest.approx(1.5) and float(mon.hit_energy) == pytest.approx(12.5)
     # Later hits add to hit_objects but do not replace the first.
-    mon = outcomes.update_monitor(mon, 0.3, com, True, _hits([True, False, False]), True)
-    assert int(mon.hit_object) == 2 and float(mon.hit_time) == pytest.approx(0.2)
+    mon = _update(mon, 0.3, com, True, _hits([True, False, False]), speed=[3.0, 0.0, 0.0], energy=40.0)
+    assert int(mon.hit_object) == 2 and float(mon.hit_time) == pytest.approx(0.2) and float(mon.hit_speed) == pytest.approx(1.5)
     np.testing.assert_array_equal(np.asarray(mon.hit_objects), [True, True, True])
     assert bool(mon.touched) and float(mon.touchdown_time) == pytest.approx(0.3)
     # Inactive steps change nothing.
     before = jax.tree.map(np.asarray, mon)
-    after = jax.tree.map(np.asarray, outcomes.update_monitor(mon, 0.4, 2 * com, True, _hits([True, True, True]), False))
+    after = jax.tree.map(np.asarray, _update(mon, 0.4, 2 * com, True, _hits([True, True, True]), resting=True,
+                                             active=False))
     jax.tree.map(np.testing.assert_array_equal, before, after)
 
 
-def test_outcome_status_direction_and_safety():
+def test_rest_needs_consecutive_resting_steps():
+    mon = outcomes.init_monitor(1)
+    com = jnp.array([0.0, 0.0, 0.68])
+    for k, resting in enumerate([True, True, False, True, True]):
+        mon = _update(mon, 0.1 * k, com, False, _hits([False]), resting=resting, standing=True)
+        assert not bool(mon.at_rest)  # the streak was broken at the third step
+    mon = _update(mon, 0.5, com, False, _hits([False]), resting=True, standing=True)
+    assert bool(mon.at_rest) and int(mon.rest_steps) == REST and float(mon.end_time) == pytest.approx(0.5)
+
+
+def _finish(mon, controlled=True, fall_triggered=True):
     com_ctrl = jnp.array([0.05, 0.0, 0.68])
+    return jax.tree.map(np.asarray, outcomes.finish_outcome(mon, com_ctrl, jnp.asarray(controlled),
+                                                            jnp.asarray(fall_triggered)))
 
-    def finish(mon, controlled=True, horizon=2.0):
-        return jax.tree.map(np.asarray, outcomes.finish_outcome(mon, com_ctrl, controlled, horizon))
 
+def _at_rest(mon, com, standing, t0=2.0):
+    for k in range(REST):
+        mon = _update(mon, t0 + 0.005 * k, com, False, _hits([False, False]), resting=True, standing=standing)
+    return mon
+
+
+def test_outcome_status_direction_and_safety():
+    """Each status of DESIGN 3.9 from a constructed monitor, and the verdict fields."""
     base = outcomes.init_monitor(2)
-    assert finish(base).status == Status.NO_FALL and not finish(base).safe and np.isnan(finish(base).actual_direction)
-    fell = outcomes.update_monitor(base, 1.0, jnp.array([0.05, 0.5, 0.3]), True, _hits([False, False]), True)
-    out = finish(fell)
-    assert out.status == Status.OK and out.fell and out.safe
-    assert out.actual_direction == pytest.approx(math.pi / 2, abs=1e-6) and out.touchdown_time == pytest.approx(1.0)
-    assert np.isnan(finish(fell, controlled=False).actual_direction)
-    late = finish(fell, horizon=0.9)
-    assert late.status == Status.NO_FALL and not late.fell and np.isnan(late.touchdown_time)
-    hit = outcomes.update_monitor(fell, 1.1, jnp.zeros(3), True, _hits([False, True]), True)
-    out = finish(hit)
-    assert out.status == Status.OK and out.fell and out.hit and not out.safe and out.hit_object == 1
-    diverged = finish(fell.replace(diverged=jnp.array(True)))
-    assert diverged.status == Status.DIVERGED and not diverged.safe
-    marked = outcomes.mark_unavoidable(outcomes.finish_outcome(fell, com_ctrl, True, 2.0), jnp.array(True))
-    assert int(marked.status) == Status.UNAVOIDABLE
-    kept = outcomes.mark_unavoidable(outcomes.finish_outcome(base, com_ctrl, True, 2.0), jnp.array(True))
-    assert int(kept.status) == Status.NO_FALL
+    standing = jnp.array([0.05, 0.0, 0.68])
+    # Nothing seen by the cap: delayed, never harmless.
+    out = _finish(base)
+    assert out.status == Status.DELAYED and not out.harmless and not out.safe and np.isnan(out.actual_direction)
+    # Standing at rest: caught after a fall trigger, no_fall without one; both harmless.
+    still = _at_rest(base, standing, True)
+    assert _finish(still).status == Status.CAUGHT and _finish(still).caught and _finish(still).harmless
+    assert _finish(still, fall_triggered=False).status == Status.NO_FALL and _finish(still, fall_triggered=False).harmless
+    # At rest but not standing (kneeling, a sole off the floor): delayed.
+    assert _finish(_at_rest(base, standing, False)).status == Status.DELAYED
+    # Standing but still moving at the cap: delayed, not caught (a fall the step only postponed).
+    moving = _update(base, 2.9, standing, False, _hits([False, False]), resting=False, standing=True)
+    assert _finish(moving).status == Status.DELAYED and not _finish(moving).harmless
+    # A touchdown is a fall whenever it happens.
+    fell = _update(base, 2.4, jnp.array([0.05, 0.5, 0.3]), True, _hits([False, False]))
+    out = _finish(fell)
+    assert out.status == Status.FELL and out.fell and out.safe and out.harmless
+    assert out.actual_direction == pytest.approx(math.pi / 2, abs=1e-6) and out.touchdown_time == pytest.approx(2.4)
+    assert np.isnan(_finish(fell, controlled=False).actual_direction)
+    # A hit after touchdown, and a hit without any fall: both hits, never harmless.
+    hit = _update(fell, 2.6, jnp.zeros(3), False, _hits([False, True]))
+    out = _finish(hit)
+    assert out.status == Status.FELL and out.hit and not out.safe and not out.harmless and out.hit_object == 1
+    lean = _at_rest(_update(base, 1.0, standing, False, _hits([True, False])), standing, True)
+    out = _finish(lean)
+    assert out.status == Status.CAUGHT and out.hit and not out.harmless
+    diverged = _finish(fell.replace(diverged=jnp.array(True)))
+    assert diverged.status == Status.DIVERGED and not diverged.safe and not diverged.harmless
+    marked = outcomes.mark_unavoidable(outcomes.finish_outcome(fell, standing, True, True), jnp.array(True))
+    assert int(marked.status) == Status.UNAVOIDABLE and bool(marked.harmless)
+    kept = outcomes.mark_unavoidable(outcomes.finish_outcome(still, standing, True, True), jnp.array(True))
+    assert int(kept.status) == Status.CAUGHT
+
+
+def test_status_labels_come_from_the_enum():
+    from mjxfall import store
+
+    assert store.STATUS_LABELS == tuple(s.name.lower() for s in Status)
+    assert [Status(i).label for i in range(len(Status))] == list(store.STATUS_LABELS)
+
+
+# --------------------------------------------------------------------------
+# The run-to-rest monitor step on real MJX states
+
+
+def _lying(robot, speed):
+    """MuJoCo C data of the robot lying on its back on the floor, sliding along +x at ``speed`` m/s."""
+    from mjxfall.robot import nominal_data
+
+    m = robot.mj_model
+    d = nominal_data(robot)
+    a = robot.root_qpos_adr
+    d.qpos[a + 2] = robot.floor_z + 0.12
+    d.qpos[a + 3:a + 7] = [math.cos(-math.pi / 4), 0.0, math.sin(-math.pi / 4), 0.0]  # pitched back 90 deg
+    d.qvel[:] = 0.0
+    d.qvel[robot.mj_model.jnt_dofadr[m.body_jntadr[robot.trunk_body]]] = speed
+    d.time = 2.0
+    mujoco.mj_forward(m, d)
+    return d
+
+
+def test_monitor_step_runs_on_past_touchdown_and_sees_a_later_hit(asimo):
+    """A robot already down is not finished while it still moves, a post it slides into then is a hit, and
+    it is finished once at rest (the rule of DESIGN 3.9; the old monitor stopped a margin after touchdown)."""
+    from mujoco import mjx
+
+    from mjxfall.sim.rollout import make_rollout_config
+
+    m = asimo.mj_model
+    mx = mjx.put_model(m)
+    tables = outcomes.geom_tables(asimo)
+    config = make_rollout_config(m.opt.timestep, horizon=1.5, max_time=3.0)
+    moving, still = (mjx.put_data(m, _lying(asimo, v)) for v in (0.5, 0.0))
+    post = jnp.array([[float(moving.subtree_com[asimo.trunk_body][0]), 0.0, 0.3, 1.0]], jnp.float32)
+    step = jax.jit(lambda dk, mon, objects: outcomes.monitor_step(mx, dk, dk, mon, jnp.asarray(True), asimo, tables,
+                                                                 objects, config, 0.1))
+    fallen = outcomes.init_monitor(1).replace(touched=jnp.array(True), touchdown_time=jnp.float32(1.0),
+                                              touchdown_com=jnp.zeros(3))
+    # Down and sliding, no object: not finished (the old rule stopped at touchdown + margin).
+    mon, advance, finished = step(moving, fallen, jnp.zeros((1, 4)))
+    assert bool(advance) and not bool(finished) and not bool(mon.at_rest) and not bool(mon.hit)
+    # A post under the sliding body, a second after touchdown: a hit, with its severity.
+    mon, _, finished = step(moving, fallen, post)
+    assert bool(mon.hit) and float(mon.hit_time) == pytest.approx(2.0) and not bool(finished)
+    assert float(mon.hit_energy) == pytest.approx(0.5 * float(m.body_subtreemass[asimo.trunk_body]) * 0.25, rel=0.2)
+    # Still: the rest streak grows one step at a time and ends the rollout when it reaches the rest time.
+    mon = fallen.replace(rest_steps=jnp.int32(config.rest_steps - 2))
+    mon, _, finished = step(still, mon, jnp.zeros((1, 4)))
+    assert not bool(finished) and int(mon.rest_steps) == config.rest_steps - 1
+    mon, _, finished = step(still, mon, jnp.zeros((1, 4)))
+    assert bool(finished) and bool(mon.at_rest)
+    out = outcomes.finish_outcome(mon, jnp.zeros(3), jnp.asarray(True), jnp.asarray(True))
+    assert int(out.status) == Status.FELL and bool(out.at_rest)

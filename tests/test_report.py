@@ -1,7 +1,7 @@
 """The validate tier end to end and mjxfall report: schema, diverged rows, HTML (headless Chromium), Markdown.
 
-One small validate-tier sweep (4 pushes in one chunk, 2 objects, 1.5 s
-horizon + 0.15 s margin: the shapes of tests/test_validate.py, so the
+One small validate-tier sweep (4 pushes in one chunk, 2 objects, a 3.0 s
+cap: the shapes of tests/test_validate.py, so the
 compiled MJX programs are shared through the persistent cache). Two of the
 pushes are absurd (1e7 N) and diverge.
 """
@@ -44,7 +44,7 @@ objects = [
 
 [rollout]
 horizon_s = 1.5
-touchdown_margin_s = 0.15
+max_time_s = 3.0
 """
 
 PLAN_TOML = f"""
@@ -101,9 +101,14 @@ def test_diverged_rows_are_kept_and_never_safe(validate_dataset):
         assert not frame.loc[absurd, f"{who}_safe"].any()
     assert not frame.loc[absurd, "rescued"].any()
     counts = tables.outcome_counts(frame)
-    assert counts["diverged"] == 2
-    assert counts["safe"] + counts["hit"] + counts["recovered"] + counts["diverged"] >= counts["pushes"]
-    assert counts["safe"] == int((frame["controller_safe"] & ~absurd).sum())
+    assert counts["controller_diverged"] == 2 and counts["baseline_diverged"] == 2
+    for who in ("baseline", "controller"):
+        assert sum(counts[f"{who}_{s}"] for s in tables.STATUSES) == counts["pushes"]
+    assert counts["controller_safe"] == int((frame["controller_safe"] & ~absurd).sum())
+    # Every rollout ran to rest or to the cap.
+    for who in ("baseline", "controller"):
+        sane = frame[~absurd]
+        assert (sane[f"{who}_at_rest"] | (sane[f"{who}_end_time_s"] >= 2.99)).all()
     # The sane pushes: the box ahead of the robot is hit by the forward baseline fall.
     fwd = frame[(frame["push_force_n"] == 400.0) & (frame["push_direction_deg"] == 0.0)].iloc[0]
     assert fwd["baseline_status"] != "diverged" and fwd["fall_triggered"]
@@ -126,11 +131,14 @@ def test_report_html_is_self_contained_and_opens_in_chromium(validate_report, tm
     assert all(s.startswith("data:image/png;base64,") for s in srcs)
     assert not re.search(r'(src|href)="(?!data:)[^"#]', html), "the report references an external file"
     assert "<script" not in html and "<link" not in html
-    for heading in ("Outcome counts", "Polar success maps", "Strategy map", "Prediction error", "Filmstrip",
-                    "Chosen pushes"):
+    for heading in ("Outcome counts", "Fidelity", "Polar success maps", "Strategy map", "Prediction error",
+                    "Filmstrip", "Chosen pushes"):
         assert heading in html
-    for label in ("rescued", "harmed", "unavoidable", "recovered (no fall)", "diverged"):
+    for label in ("rescued", "harmed", "unavoidable", "no_fall", "delayed", "caught", "diverged"):
         assert label in html
+    # The filmstrip is the MJX trajectory of the push, re-run and checked against its row.
+    assert "re-run in MJX" in html and "does not reproduce its row" not in html
+    assert (validate_report / "filmstrip.png").is_file()
     md = (validate_report / "report.md").read_text()
     pngs = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
     assert pngs and all((validate_report / p).is_file() for p in pngs)
@@ -184,7 +192,7 @@ def test_ablation_table_over_controller_variant(validate_dataset):
     assert "by controller_variant (ablation)" in titles
     table = sec.tables[titles.index("by controller_variant (ablation)")].frame
     assert table["controller_variant"].tolist() == ["all", "none"]
-    assert (table["pushes"] == 4).all() and (table["diverged"] == 2).all()
+    assert (table["pushes"] == 4).all() and (table["controller_diverged"] == 2).all()
 
 
 def test_report_bad_input(tmp_path, capsys):
@@ -207,13 +215,24 @@ def test_oracle_tier_beside_the_planner(workdir, validate_dataset):
     for col in ("strategy", "chosen_candidate", "baseline_status", "controller_status", "controller_safe"):
         assert frame[col].tolist() == base[col].tolist(), col
     trig = frame["control_triggered"].to_numpy(bool)
-    assert (frame.loc[~trig, "oracle_n_valid"] == 0).all() and (frame.loc[trig, "oracle_n_valid"] > 0).all()
+    assert (frame.loc[~trig, "oracle_n_simulated"] == 0).all() and (frame.loc[trig, "oracle_n_simulated"] == 39).all()
+    assert (frame["oracle_n_planner_valid"] <= frame["oracle_n_simulated"]).all()
     assert (frame.loc[trig, "oracle_best_candidate"] >= 0).all()
-    assert not frame.loc[~trig, "oracle_any_safe"].any()
-    assert (frame["oracle_n_safe"] <= frame["oracle_n_valid"]).all()
-    assert (frame["oracle_best_safe"] == frame["oracle_any_safe"]).all()  # the best is harmless whenever one is
-    assert not (frame["planner_choice_safe"] & ~frame["oracle_any_safe"]).any()
-    assert all(len(v) == 39 for v in frame["oracle_candidate_safe"])
+    assert not frame.loc[~trig, "oracle_any_harmless"].any()
+    assert (frame["oracle_n_harmless"] <= frame["oracle_n_simulated"]).all()
+    assert (frame["oracle_best_harmless"] == frame["oracle_any_harmless"]).all()  # the best is harmless whenever one is
+    assert not (frame["planner_choice_harmless"] & ~frame["oracle_any_harmless"]).any()
+    np.testing.assert_array_equal(frame["planner_regret"], frame["oracle_any_harmless"] & ~frame["planner_choice_harmless"])
+    np.testing.assert_array_equal(frame["rescuable"], frame["baseline_hit"] & frame["oracle_any_harmless"] & trig)
+    assert all(len(v) == 39 for v in frame["oracle_candidate_harmless"])
+    # Every candidate ran, the planner's rejected ones included, each with the reason it was rejected.
+    for t, valid, rejected, status in zip(trig, frame["candidate_valid"], frame["oracle_candidate_rejected"],
+                                          frame["oracle_candidate_status"]):
+        if t:
+            assert [r == "" for r in rejected] == list(valid)
+            assert all(s in store.STATUS_LABELS for s in status)
+        else:
+            assert all(s == "" for s in status)
     assert oracle_section(frame) is not None and tables.tier_of(frame) == "oracle"
 
 

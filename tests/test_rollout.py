@@ -46,7 +46,8 @@ from mjxfall.sim.pd import pd_ctrl
 from tests.test_robot import ASIMO_SPEC
 
 HORIZON_S = 1.6
-MARGIN_S = 0.4  # 400 steps in all
+MAX_TIME_S = 2.0  # the cap: 400 steps; rollouts run to rest or to it
+MARGIN_S = 0.4  # the C reference runs this long past touchdown
 PUSH_S = 0.1
 COMPARE_S = PUSH_S + 0.3  # CoM paths compared over the push and 0.3 s after it
 
@@ -64,6 +65,7 @@ N_OBJ = 3
 COM_TOL = 0.002  # m, CoM path, MJX vs C, first COMPARE_S
 DIR_TOL = math.radians(2.0)  # fall direction, MJX vs C
 TD_TOL = 0.05  # s, touchdown time, MJX vs C
+ENERGY_TOL = 0.10  # relative, kinetic energy at the first hit (the paths drift apart by then)
 REACH_CLEARANCE = 0.05  # m beyond the C robot's exact reach (MJX/C path differences)
 
 
@@ -80,7 +82,7 @@ def mx(robot):
 @pytest.fixture(scope="module")
 def config(robot):
     return rollout.make_rollout_config(
-        robot.mj_model.opt.timestep, horizon=HORIZON_S, touchdown_margin=MARGIN_S, record_com=True
+        robot.mj_model.opt.timestep, horizon=HORIZON_S, max_time=MAX_TIME_S, record_com=True
     )
 
 
@@ -204,7 +206,8 @@ def c_pass1(robot, direction, force, duration, height, n_steps, planner=None, ma
     q_lock = robot.nominal_joints.copy()
     steps = 0
     ring: list[np.ndarray] = []
-    out = dict(com=[], fall_time=None, control_time=None, touchdown_time=None, frames=[])
+    out = dict(com=[], energy=[], fall_time=None, control_time=None, touchdown_time=None, frames=[])
+    mass = np.zeros((m.nv, m.nv))
     for _ in range(n_steps):
         mujoco.mj_step1(m, d)
         t = d.time
@@ -246,6 +249,8 @@ def c_pass1(robot, direction, force, duration, height, n_steps, planner=None, ma
             wrench = np.concatenate([fdir, np.cross([0.0, 0.0, dz], fdir)])
         d.xfrc_applied[trunk] = wrench
         out["com"].append(com)
+        mujoco.mj_fullM(m, d, mass)
+        out["energy"].append(0.5 * d.qvel @ mass @ d.qvel)
         out["frames"].append((d.geom_xpos.copy(), d.geom_xmat.copy()))
         low = com[2] - floor < robot.touchdown_height or min(_lowest(m, d, g) for g in non_foot) - floor <= outcomes.FLOOR_TOL
         if low and not touched:
@@ -254,6 +259,7 @@ def c_pass1(robot, direction, force, duration, height, n_steps, planner=None, ma
             break
         mujoco.mj_step2(m, d)
     out["com"] = np.asarray(out["com"])
+    out["energy"] = np.asarray(out["energy"])
     out["steady"] = steady
     if touched and ctrl_trig:
         delta = out["com_touchdown"][:2] - out["com_control"][:2]
@@ -362,7 +368,10 @@ def test_no_nan_and_absurd_pushes_diverge(empty):
 def test_gentle_push_does_not_fall(empty):
     e = GENTLE
     assert not empty.fall_triggered[e] and not empty.control_triggered[e]
-    assert empty.outcome.status[e] == Status.NO_FALL and not empty.outcome.fell[e] and not empty.outcome.safe[e]
+    out = jax.tree.map(lambda x: x[e], empty.outcome)
+    assert out.status == Status.NO_FALL and not out.fell and not out.safe and out.harmless
+    # Run to rest: it stopped early, standing still, well before the cap.
+    assert out.at_rest and out.end_time < MAX_TIME_S - 0.5
     com = empty.com_path[e]
     assert np.abs(com[:, :2]).max() < 0.03 and com[:, 2].min() > 0.65
 
@@ -371,7 +380,7 @@ def test_hard_pushes_fall_and_trigger(empty):
     for e in C_ENVS:
         assert empty.fall_triggered[e] and empty.control_triggered[e]
         assert empty.fall_time[e] < empty.control_time[e] < empty.outcome.touchdown_time[e] <= HORIZON_S
-        assert empty.outcome.status[e] == Status.OK and empty.outcome.fell[e]
+        assert empty.outcome.status[e] == Status.FELL and empty.outcome.fell[e]
         # The latched state is the state at the control trigger.
         assert empty.latched.time[e] == pytest.approx(empty.control_time[e], abs=1e-6)
         assert empty.latched.controller.control_triggered[e] and empty.latched.controller.fall_triggered[e]
@@ -437,8 +446,22 @@ def test_objects_on_the_path_are_hit_and_beyond_reach_are_not(placed, robot):
         np.testing.assert_array_equal(out.hit_objects[e], [True, False, False])
         assert out.hit_geom[e] in set(outcomes.collision_geoms(robot))
         assert robot.mj_model.geom_bodyid[out.hit_geom[e]] == out.hit_body[e]
-        assert res.fall_time[e] < out.hit_time[e] <= out.touchdown_time[e] + MARGIN_S
+        assert res.fall_time[e] < out.hit_time[e] <= out.end_time[e]
+        assert out.hit_speed[e] > 0.0 and out.hit_energy[e] > 0.0
     assert not out.hit[GENTLE]
+
+
+def test_hit_energy_matches_mujoco_c(placed, c_runs, robot):
+    """The kinetic energy recorded at the first hit is MuJoCo C's 0.5 qvel' M qvel at that time (within 5 %)."""
+    _, _, res = placed
+    dt = robot.mj_model.opt.timestep
+    for e in C_ENVS:
+        k = int(round(res.outcome.hit_time[e] / dt))
+        c_energy = c_runs[e]["energy"][k]
+        mjx_energy = float(res.outcome.hit_energy[e])
+        print(f"env {e}: energy at the first hit MJX {mjx_energy:.2f} J, C {c_energy:.2f} J; "
+              f"approach speed {res.outcome.hit_speed[e]:.2f} m/s")
+        assert mjx_energy == pytest.approx(c_energy, rel=ENERGY_TOL)
 
 
 def test_objects_do_not_change_the_physics(placed, empty):

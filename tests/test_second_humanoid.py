@@ -46,7 +46,7 @@ PREDICTION_TOL = math.radians(10.0)
 def humanoid_validation():
     robot = load_robot(None, HUMANOID_SPEC)
     mx = mjx.put_model(robot.mj_model)
-    config = rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=1.5, touchdown_margin=0.15)
+    config = rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=1.5, max_time=3.0)
     com_height = float(nominal_data(robot).subtree_com[robot.trunk_body][2] - robot.floor_z)
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     pushes = Push(direction=f32([0.0, 0.0]), force=f32([20.0, 400.0]), duration=f32([0.1, 0.1]),

@@ -56,7 +56,7 @@ from mjxfall.sim.outcomes import Status, harmless
 from tests.test_robot import ASIMO_SPEC
 
 HORIZON_S = 1.5
-MARGIN_S = 0.15
+MAX_TIME_S = 3.0
 PUSH_S = 0.1
 DIRECTIONS_DEG = np.array([-90.0, -75.0, -105.0, 0.0])
 FORCES_N = np.array([450.0, 450.0, 450.0, 420.0])
@@ -76,7 +76,7 @@ def mx(robot):
 
 @pytest.fixture(scope="module")
 def config(robot):
-    return rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=HORIZON_S, touchdown_margin=MARGIN_S)
+    return rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=HORIZON_S, max_time=MAX_TIME_S)
 
 
 @pytest.fixture(scope="module")

@@ -38,13 +38,14 @@ from mjxfall.kernels.strategies import Strategy
 from mjxfall.robot import load_robot, nominal_data
 from mjxfall.sim import execution as ex
 from mjxfall.sim import rollout
+from mjxfall.sim import pass2 as P2
 from mjxfall.sim import validate as V
 from mjxfall.sim.outcomes import Status
 
 from tests.test_robot import ASIMO_SPEC
 
 HORIZON_S = 1.5
-MARGIN_S = 0.15  # 330 steps
+MAX_TIME_S = 3.0  # the cap: 600 steps; rollouts run to rest or to it
 PUSH_S = 0.1
 # env 0: forward, an object on its path; 1: forward-left (both soles down at the
 # control trigger); 2: forward, harder; 3: back-left.
@@ -65,10 +66,21 @@ TD_TOL = 0.020  # s, No Action pass 2 vs pass 1
 DIR_TOL = math.radians(2.0)
 
 
+_PASS2_TRACES = []
+
+
 @pytest.fixture(scope="module", autouse=True)
 def _count_pass2_traces():
-    """Count this module's pass-2 traces only (autouse: set up before the other fixtures)."""
-    V.TRACE_COUNT = 0
+    """Count this module's traces of pass 2's per-environment scan (autouse: set up before the other fixtures)."""
+    original = P2._env_pass2
+
+    def counted(*args, **kwargs):
+        _PASS2_TRACES.append(1)  # runs at trace time only
+        return original(*args, **kwargs)
+
+    P2._env_pass2 = counted
+    yield
+    P2._env_pass2 = original
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +95,7 @@ def mx(robot):
 
 @pytest.fixture(scope="module")
 def config(robot):
-    return rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=HORIZON_S, touchdown_margin=MARGIN_S)
+    return rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=HORIZON_S, max_time=MAX_TIME_S)
 
 
 @pytest.fixture(scope="module")
@@ -131,7 +143,7 @@ def _hand_plans(p1, robot):
 def hand(mx, robot, pushes, objects, config, validation):
     p1 = jax.tree.map(jnp.asarray, validation.pass1)
     plans, target = _hand_plans(validation.pass1, robot)
-    res = V.pass2(mx, robot, pushes, objects, p1, plans, config)
+    res = P2.pass2(mx, robot, pushes, objects, p1, plans, config)
     return jax.tree.map(np.asarray, res), target
 
 
@@ -190,7 +202,7 @@ def test_torques_are_zero_after_motors_off(validation, hand):
         assert np.isfinite(res.motors_off_time[res.motors_off]).all()
         assert np.isnan(res.motors_off_time[~res.motors_off]).all()
         assert (res.max_ctrl_after_off == 0.0).all()
-        assert (res.motors_off_time[fell] <= res.outcome.touchdown_time[fell] + MARGIN_S).all()
+        assert (res.motors_off_time[fell] <= res.outcome.end_time[fell]).all()
 
 
 def test_planner_plans_are_executed(validation, robot):
@@ -220,9 +232,13 @@ def test_validate_outputs_are_finite_and_flags_consistent(validation):
         assert np.isfinite(o.touchdown_time[o.fell]).all()
     assert np.isfinite(v.plan.predicted_direction).all() and np.isfinite(v.plan.predicted_time).all()
     assert np.isfinite(v.pass2.final_qpos).all()
-    harmless = lambda o: ~o.hit & (o.status != Status.DIVERGED)  # noqa: E731
+    harmless = lambda o: ~o.hit & ~np.isin(o.status, [Status.DELAYED, Status.DIVERGED])  # noqa: E731
+    np.testing.assert_array_equal(c.harmless, harmless(c))
     np.testing.assert_array_equal(v.rescued, b.hit & harmless(c))
-    np.testing.assert_array_equal(v.harmed, harmless(b) & c.hit)
+    np.testing.assert_array_equal(v.harmed, ~b.hit & c.hit)
+    # Every rollout ran to rest or to the cap, and a fall is a fall whenever it happened.
+    assert (b.at_rest | (b.end_time >= MAX_TIME_S - 0.01)).all() and (c.at_rest | (c.end_time >= MAX_TIME_S - 0.01)).all()
+    np.testing.assert_array_equal(c.fell, np.isfinite(c.touchdown_time))
     # The object ahead: the baseline hits it, the planner's step misses it (a caught fall counts).
     assert b.hit[ENV_OBJECT] and not c.hit[ENV_OBJECT] and v.rescued[ENV_OBJECT]
     np.testing.assert_array_equal(v.unavoidable, v.plan.unavoidable & v.control_triggered)
@@ -239,7 +255,7 @@ def test_validate_outputs_are_finite_and_flags_consistent(validation):
 
 def test_pass2_compiled_once(validation, hand):
     """validate()'s pass 2 (a planner Plan) and the hand-built ExecutionPlans share one program."""
-    assert V.TRACE_COUNT == 1
+    assert len(_PASS2_TRACES) == 1
 
 
 # -------------------------------------------------------------------- oracle
@@ -256,23 +272,49 @@ def oracle_result(mx, robot, pushes, objects, config, validation):
 
 
 def test_oracle_no_action_is_the_baseline_and_best_is_consistent(oracle_result, validation):
-    """The oracle's No Action row is pass 1; the best is harmless whenever any candidate is; it scores lowest."""
+    """The oracle's No Action row is pass 1; rejected candidates are simulated too; the best is harmless whenever
+    any candidate is, and scores lowest; regret and rescuable follow their definitions."""
     o, rows = oracle_result
     v = validation
     trig = v.control_triggered
-    np.testing.assert_array_equal(o.candidate_hit[trig, 0], v.baseline.hit[trig])
-    d = o.candidate_direction[trig, 0] - v.baseline.actual_direction[trig]
+    np.testing.assert_array_equal(o.hit[trig, 0], v.baseline.hit[trig])
+    d = o.direction[trig, 0] - v.baseline.actual_direction[trig]
     assert np.all(np.abs((d + np.pi) % (2 * np.pi) - np.pi) < DIR_TOL)
-    assert o.candidate_hit[ENV_OBJECT, 0]  # the object ahead is hit without a controller
-    not_run = np.setdiff1d(np.arange(o.candidate_valid.shape[1]), rows)
-    assert not o.candidate_valid[:, not_run].any()
+    assert o.hit[ENV_OBJECT, 0]  # the object ahead is hit without a controller
+    not_run = np.setdiff1d(np.arange(o.simulated.shape[1]), rows)
+    assert not o.simulated[:, not_run].any() and (o.status[:, not_run] == -1).all()
+    # Simulated whatever the planner said: the rows asked for run in every triggered push.
+    assert o.simulated[np.ix_(trig, rows)].all()
+    np.testing.assert_array_equal(o.rejected == 0, o.planner_valid | ~trig[:, None])
     for e in np.flatnonzero(trig):
         k = int(o.best[e])
-        assert o.candidate_valid[e, k]
-        assert o.best_safe[e] == o.any_safe[e] == o.candidate_harmless[e].any()
-        pool = o.candidate_harmless[e] if o.any_safe[e] else o.candidate_valid[e]
-        assert o.candidate_score[e, k] <= o.candidate_score[e, pool].min()
+        assert o.simulated[e, k]
+        assert o.best_harmless[e] == o.any_harmless[e] == o.harmless[e].any()
+        pool = o.harmless[e] if o.any_harmless[e] else o.simulated[e]
+        assert o.score[e, k] <= o.score[e, pool].min()
         assert o.best_strategy[e] == v.plan.candidates.strategy[e, k]
-        assert o.planner_choice_safe[e] == o.candidate_harmless[e, int(v.plan.chosen[e])]
-        print(f"env {e}: best {Strategy(int(o.best_strategy[e])).name} (row {k}), any harmless {o.any_safe[e]}, "
-              f"planner's choice harmless {o.planner_choice_safe[e]}")
+        chosen_ok = o.harmless[e, int(v.plan.chosen[e])]
+        assert o.planner_choice_harmless[e] == chosen_ok
+        assert o.regret[e] == (o.any_harmless[e] and not chosen_ok)
+        assert o.rescuable[e] == (v.baseline.hit[e] and o.any_harmless[e])
+        print(f"env {e}: best {Strategy(int(o.best_strategy[e])).name} (row {k}), any harmless {o.any_harmless[e]}, "
+              f"planner's choice harmless {chosen_ok}")
+
+
+def test_rejection_reasons():
+    """Why a candidate was rejected, from the planner's own fields (hand-computed rows)."""
+    from mjxfall.sim.oracle import REJECT_INCOMPLETE, REJECT_NOT_ALLOWABLE, REJECT_SINGLE_SUPPORT, \
+        REJECT_STANCE_OFF_FLOOR, rejection_flags, rejection_label
+
+    S = Strategy
+    strategy = np.array([[S.NO_ACTION, S.LIFT_LEFT, S.LIFT_RIGHT, S.STEP_LEFT, S.STEP_RIGHT, S.STEP_RIGHT]])
+    valid = np.array([[True, False, False, False, False, True]])
+    complete = np.array([[True, True, False, True, False, True]])
+    contact = np.array([[True, False]])  # only the left sole down
+    flags = rejection_flags(strategy, valid, complete, contact)
+    assert flags.tolist() == [[0, REJECT_SINGLE_SUPPORT, REJECT_SINGLE_SUPPORT | REJECT_INCOMPLETE,
+                               REJECT_STANCE_OFF_FLOOR, REJECT_INCOMPLETE, 0]]
+    both = rejection_flags(strategy[:, 3:4], np.array([[False]]), np.array([[True]]), np.array([[True, True]]))
+    assert both.tolist() == [[REJECT_NOT_ALLOWABLE]]
+    assert rejection_label(REJECT_NOT_ALLOWABLE | REJECT_INCOMPLETE) == "not_allowable+incomplete"
+    assert rejection_label(0) == ""

@@ -8,11 +8,20 @@
 - ``report.md`` with the same content, its pictures as PNG files beside it.
 
 Sections (each where the dataset has what it needs, else a note): outcome
-counts; polar success maps of the baseline and the controller (angle = push
-direction, radius = force; the plan tier's are the planner's predictions);
-the strategy map; the prediction-error map; tables by ``controller_variant``
-and ``planner_variant`` (the ablation), by strategy, planner vs oracle;
-Figure-1-style pictures of chosen pushes; a MuJoCo filmstrip of one push.
+counts (every status of the baseline and the controller, hits, harmless,
+rescued, harmed); fidelity (prediction errors against MJX and their cone by
+push direction, fall-trigger false alarms and lead times, predicted safe but
+hit, and in the oracle tier the rescue rate among rescuable pushes and the
+planner's regret); polar success maps of the baseline and the controller
+(angle = push direction, radius = force; the plan tier's are the planner's
+predictions); the strategy map; the prediction-error map; tables by
+``controller_variant`` and ``planner_variant`` (the ablation), by strategy,
+planner vs oracle; Figure-1-style pictures of chosen pushes; a MuJoCo
+filmstrip of one push.
+
+The report never flatters: every status is shown, a hit is always shown as a
+hit (whatever the rollout's status), and ``delayed`` and ``diverged`` rollouts
+are never harmless.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ import datetime as _dt
 import io
 import os
 import pathlib
+import textwrap
 from typing import Optional
 
 import numpy as np
@@ -79,7 +89,7 @@ def frame_to_markdown(frame: pd.DataFrame) -> str:
             return "" if not np.isfinite(v) else f"{v:.3g}"
         return str(v).replace("|", "\\|")
 
-    cols = [str(c) for c in frame.columns]
+    cols = [str(c).replace("|", "\\|") for c in frame.columns]
     lines = ["| " + " | ".join(cols) + " |", "|" + "|".join(" --- " for _ in cols) + "|"]
     for row in frame.itertuples(index=False):
         lines.append("| " + " | ".join(cell(v) for v in row) + " |")
@@ -99,12 +109,36 @@ def _png(fig) -> bytes:
 # Outcome classes
 
 
+#: Outcome classes of a simulated rollout, in the order the maps and legends list them.
+OUTCOME_CLASSES = ("hit", "diverged", "delayed", "caught", "no fall", "unavoidable", "safe")
+#: What each outcome class means (the map captions).
+CLASS_MEANING = {
+    "hit": "an object was hit, whatever the status (a hit is always shown as a hit)",
+    "diverged": "non-finite or runaway simulation, no hit (never harmless)",
+    "delayed": "neither fallen nor standing at rest by the rollout cap, no hit (never harmless)",
+    "caught": "a fall trigger fired but the robot ended standing at rest, no hit",
+    "no fall": "no fall trigger, standing at rest at the end",
+    "unavoidable": "fell without a hit, and the planner found no safe fall region",
+    "safe": "fell and hit nothing",
+    "unknown": "a status the report does not know, no hit",
+}
+_STATUS_CLASS = {"fell": "safe", "caught": "caught", "no_fall": "no fall", "delayed": "delayed",
+                 "diverged": "diverged", "unavoidable": "unavoidable"}
+#: Classes of the plan tier's maps (the planner's predictions).
+PREDICTED_CLASSES = ("predicted safe", "predicted unsafe", "unavoidable", "no fall")
+
+
 def outcome_class(frame: pd.DataFrame, who: str) -> np.ndarray:
-    """Per row: safe, hit, no fall, diverged (``who`` = baseline | controller)."""
-    status = frame[f"{who}_status"].astype(str).to_numpy()
-    out = np.where(frame[f"{who}_hit"].to_numpy(bool), "hit", "safe").astype(object)
-    out[~frame[f"{who}_fell"].to_numpy(bool)] = "no fall"
-    out[status == "diverged"] = "diverged"
+    """Per row, the outcome class of rollout ``who`` (baseline | controller), one of ``OUTCOME_CLASSES``.
+
+    ``hit`` wherever ``P_hit``, whatever the status (a delayed, caught or
+    diverged rollout that hit an object is a hit); else from the status:
+    diverged, delayed, caught, no fall (``no_fall``), unavoidable (fell
+    without a hit, no safe region), safe (``fell`` without a hit); a status
+    the report does not know is ``unknown``, never safe.
+    """
+    out = np.array([_STATUS_CLASS.get(s, "unknown") for s in tables.status(frame, who)], dtype=object)
+    out[frame[f"{who}_hit"].fillna(False).to_numpy(bool)] = "hit"
     return out
 
 
@@ -146,33 +180,40 @@ def _slug(text: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in text)[:60]
 
 
+def _class_caption() -> str:
+    return "; ".join(f"{k}: {CLASS_MEANING[k]}" for k in OUTCOME_CLASSES) + "."
+
+
 def map_section(frame: pd.DataFrame, tier: str) -> Section:
     from mjxfall.report import plots
 
     sec = Section("Polar success maps", "Angle: push direction (deg, counter-clockwise from the robot's forward "
-                  "axis); radius: push force (N). Each cell shows the majority outcome of its pushes (other axes: "
-                  "durations, heights, jitter, pooled).")
+                  "axis); radius: push force (N). Each cell is split into slices in proportion to the outcomes of "
+                  "its pushes (other axes: durations, heights, jitter, pooled), so that no outcome is hidden by a "
+                  "majority; the legend counts the pushes of every class, zeros included.")
     groups, more = _groups(frame)
     for label, part in groups:
         import matplotlib.pyplot as plt
 
         d, f = part["push_direction_deg"].to_numpy(), part["push_force_n"].to_numpy()
-        fig = plt.figure(figsize=(11.5, 4.6))
+        fig = plt.figure(figsize=(12.5, 4.8))
         ax1 = fig.add_subplot(1, 2, 1, projection="polar")
         ax2 = fig.add_subplot(1, 2, 2, projection="polar")
         if tier == "plan":
+            kw = dict(split=True, legend_keys=PREDICTED_CLASSES)
             plots.polar_category_map(ax1, d, f, predicted_class(part, "na_predicted_safe"), plots.OUTCOME_COLOURS,
-                                     "baseline (No Action), predicted by the planner")
+                                     "baseline (No Action), predicted by the planner", **kw)
             plots.polar_category_map(ax2, d, f, predicted_class(part, "predicted_safe"), plots.OUTCOME_COLOURS,
-                                     "controller (chosen strategy), predicted by the planner")
+                                     "controller (chosen strategy), predicted by the planner", **kw)
             caption = ("Plan tier: safety predicted by the pendulum planner (score <= 1), not simulated. "
                        "Run the validate tier for MJX outcomes.")
         else:
+            kw = dict(split=True, legend_keys=OUTCOME_CLASSES)
             plots.polar_category_map(ax1, d, f, outcome_class(part, "baseline"), plots.OUTCOME_COLOURS,
-                                     "baseline: no controller (MJX pass 1)")
+                                     "baseline: no controller (MJX pass 1)", **kw)
             plots.polar_category_map(ax2, d, f, outcome_class(part, "controller"), plots.OUTCOME_COLOURS,
-                                     "controller: the plan executed (MJX pass 2)")
-            caption = "MJX outcomes: safe = fell and hit nothing; diverged rollouts are never safe."
+                                     "controller: the plan executed (MJX pass 2)", **kw)
+            caption = "MJX outcomes. " + _class_caption()
         fig.suptitle(label, fontsize=10)
         fig.tight_layout()
         sec.images.append(Image(f"success_{_slug(label)}.png", f"success map: {label}", caption, _png(fig)))
@@ -233,28 +274,45 @@ def error_section(frame: pd.DataFrame, tier: str) -> Section:
     return sec
 
 
-def _pick_rows(frame: pd.DataFrame, tier: str, count: int = 4) -> list[tuple[str, pd.Series]]:
-    picks, used = [], set()
+def _pick_rows(frame: pd.DataFrame, tier: str, count: int = 6) -> list[tuple[str, pd.Series]]:
+    """Rows worth a picture: a rescued, a harmed, a delayed and a caught push (simulated tiers), then strategies.
 
-    def take(mask, why):
+    A reason whose rows are all picked already is added to the first one's
+    label (e.g. "harmed, controller delayed"), so that none is lost.
+    """
+    picks, used = [], {}
+
+    def take(mask, why) -> bool:
         idx = np.flatnonzero(np.asarray(mask, bool))
-        for i in idx:
-            if i not in used:
-                used.add(i)
-                picks.append((why, frame.iloc[i]))
-                return
+        fresh = [i for i in idx if i not in used]
+        if fresh:
+            used[fresh[0]] = len(picks)
+            picks.append([why, frame.iloc[fresh[0]]])
+        elif len(idx):
+            picks[used[idx[0]]][0] += f", {why}"
+        return bool(len(idx))
 
-    falls = frame["strategy"].to_numpy(str) != ""
+    strategy = frame["strategy"].fillna("").astype(str).to_numpy(object)
     if tier != "plan":
-        take(frame["rescued"], "rescued")
-        take(frame["harmed"], "harmed")
+        take(frame["rescued"].fillna(False), "rescued")
+        take(frame["harmed"].fillna(False), "harmed")
+        take(tables.status(frame, "controller") == "delayed", "controller delayed")
+        take(tables.status(frame, "controller") == "caught", "controller caught") or take(
+            tables.status(frame, "baseline") == "caught", "baseline caught")
     for s in ("TS-L", "TS-R", "LL", "LR", "NA"):
         if len(picks) >= count:
             break
-        take(falls & (frame["strategy"].to_numpy(str) == s), f"strategy {s}")
+        if not np.any((strategy == s) & ~np.isin(np.arange(len(frame)), list(used))):
+            continue
+        take(strategy == s, f"strategy {s}")
     if not picks:
         take(np.ones(len(frame), bool), "first push")
-    return picks[:count]
+    return [(why, row) for why, row in picks[:count]]
+
+
+def _outcome_words(row: pd.Series, who: str) -> str:
+    cls = outcome_class(row.to_frame().T, who)[0]
+    return f"{who} hit ({row[f'{who}_status']})" if cls == "hit" else f"{who} {cls}"
 
 
 def pictures_section(frame: pd.DataFrame, manifest: dict, tier: str) -> Section:
@@ -275,28 +333,47 @@ def pictures_section(frame: pd.DataFrame, manifest: dict, tier: str) -> Section:
         regions = safe_fall_regions(objs if len(objs) else np.zeros((1, 3), np.float32), radius, height,
                                     float(scene["reach_factor"]))
         if "controller_status" in row:
-            outcome = f"baseline {outcome_class(row.to_frame().T, 'baseline')[0]}, controller " \
-                      f"{outcome_class(row.to_frame().T, 'controller')[0]}"
+            outcome = f"{_outcome_words(row, 'baseline')}, {_outcome_words(row, 'controller')}"
         else:
             outcome = "predicted safe" if row["predicted_safe"] else ("no fall" if not row["fall_triggered"] else
                                                                         "predicted unsafe")
         title = (f"{why}: {row['push_force_n']:.0f} N towards {row['push_direction_deg']:.0f} deg, "
                  f"{row['strategy'] or 'no plan'}; {outcome}")
-        fig = plots.row_figure(row, objs, names, radius, float(scene["reach_factor"]) * height, regions, title)
-        sec.images.append(Image(f"push_{int(row['push_id'])}.png", title, f"push_id {int(row['push_id'])}", _png(fig)))
+        fig = plots.row_figure(row, objs, names, radius, float(scene["reach_factor"]) * height, regions,
+                               textwrap.fill(title, 70))
+        variant = f"_{_slug(str(row['controller_variant']))}" if "controller_variant" in row else ""
+        caption = f"push_id {int(row['push_id'])}" + (f", controller variant {row['controller_variant']}"
+                                                      if variant else "")
+        sec.images.append(Image(f"push_{int(row['push_id'])}{variant}.png", title, caption, _png(fig)))
     return sec
+
+
+def _status_text() -> str:
+    return "; ".join(f"{k}: {v}" for k, v in tables.STATUS_MEANING.items())
 
 
 def counts_section(frame: pd.DataFrame, tier: str) -> Section:
     counts = tables.outcome_counts(frame)
-    n = max(counts["pushes"], 1)
-    rows = [{"outcome": tables.COUNT_LABELS.get(k, k), "pushes": v, "%": round(100.0 * v / n, 1)}
-            for k, v in counts.items()]
-    text = ("Validate tier: MJX outcomes of the baseline (no controller) and the controller. Recovered: no "
-            "touchdown within the horizon (no fall, or a step that caught it)." if tier != "plan" else
-            "Plan tier: the pendulum planner's predictions; nothing was simulated in MJX, so safe, rescued, harmed "
-            "and diverged are not available.")
-    sec = Section("Outcome counts", text, tables=[Table("all pushes", pd.DataFrame(rows))])
+    n = counts["pushes"]
+    if tier == "plan":
+        text = ("Plan tier: the pendulum planner's predictions; nothing was simulated in MJX, so statuses, hits, "
+                "harmless, rescued and harmed are not available.")
+        keys = list(counts)
+        sec = Section("Outcome counts", text)
+    else:
+        text = ("MJX outcomes of every push: the baseline (MJX pass 1, no controller) and the controller (MJX "
+                "pass 2, the plan executed). Each rollout has one status: " + _status_text() + ". A hit counts "
+                "as a hit whatever the status (the 'of which hit' columns). Harmless: no hit, and the status "
+                "neither delayed nor diverged (delayed and diverged are never harmless). Safe: fell and hit "
+                "nothing. Rescued: the baseline hit and the controller was harmless (fell without a hit, or "
+                "caught). Harmed: the baseline hit nothing and the controller hit.")
+        status_keys = {f"{who}_{s}" for who in ("baseline", "controller") for s in (*tables.STATUSES, "other")}
+        keys = [k for k in counts if k not in status_keys]
+        sec = Section("Outcome counts", text,
+                      tables=[Table("every status, baseline and controller", tables.status_table(frame))])
+    rows = [{"outcome": tables.COUNT_LABELS.get(k, k), "pushes": counts[k], "%": tables.pct(counts[k], n)}
+            for k in keys]
+    sec.tables.append(Table("all pushes", pd.DataFrame(rows)))
     for col in ("controller_variant", "planner_variant"):
         if col in frame.columns and frame[col].nunique() > 1:
             sec.tables.append(Table(f"by {col} (ablation)", tables.group_table(frame, col)))
@@ -305,19 +382,128 @@ def counts_section(frame: pd.DataFrame, tier: str) -> Section:
     return sec
 
 
+#: Columns each part of the fidelity section needs.
+_FIDELITY_NEEDS = {
+    "errors": ("strategy", "push_direction_deg", "na_prediction_error_deg", "prediction_error_deg"),
+    "triggers": ("strategy", "fall_triggered", "fall_trigger_time_s", "baseline_fell", "baseline_touchdown_time_s"),
+    "safety": ("strategy", "predicted_safe", "na_predicted_safe", "controller_hit", "baseline_hit", "harmed",
+               "rescued"),
+    "oracle": ("strategy", "rescuable", "rescued", "control_triggered", "planner_regret", "oracle_best_candidate",
+               "oracle_candidate_rejected"),
+}
+
+
+def _missing(frame: pd.DataFrame, part: str) -> list[str]:
+    return [c for c in _FIDELITY_NEEDS[part] if c not in frame.columns]
+
+
+def fidelity_section(frame: pd.DataFrame, tier: str) -> Section:
+    """How far the planner's predictions and the triggers are from MJX (validate and oracle tiers).
+
+    Tables: |prediction error| of No Action (vs the baseline) and of the
+    chosen strategy (vs the controller); fall-trigger false alarms and lead
+    times; predicted safe but hit, harm and rescue; in the oracle tier the
+    rescue rate among rescuable pushes and the planner's regret. Each by
+    chosen strategy and, where several, by planner and controller variant.
+    Pictures: the error cone (|error| by push direction) per group. The plan
+    tier gets a note: all of this needs MJX outcomes.
+    """
+    from mjxfall.report import plots
+
+    text = ("How far the planner and the triggers are from MJX. Prediction error: |wrap(predicted - actual)| "
+            "of the fall direction, No Action's prediction against the baseline (MJX pass 1) and the chosen "
+            "strategy's against the controller (MJX pass 2), over the pushes that have both (median, 90th "
+            "percentile (np.percentile, linear interpolation) and max, deg). Fall-trigger false alarm: the "
+            "fall trigger fired but the baseline did not fall (it was caught, did not fall, was delayed or "
+            "diverged); missed: the baseline fell without a fall trigger; lead time: baseline touchdown minus "
+            "fall trigger time, over the triggers followed by a baseline fall (median, 10th and 90th "
+            "percentiles, s). Predicted safe but hit: the planner's candidate scored <= 1 and its rollout hit "
+            "an object. Rows: all pushes, then by the planner's chosen strategy ('no plan': no control "
+            "trigger); by planner and controller variant where there are several. A blank percentage has a "
+            "zero denominator.")
+    if tier == "oracle":
+        text += (" Oracle: rescuable = the baseline hit and some simulated candidate (the planner's rejected "
+                 "ones included) was harmless; rescue rate = rescued among the rescuable; planner regret = the "
+                 "planner's choice harmful while some candidate was harmless, % of the pushes with a control "
+                 "trigger.")
+    sec = Section("Fidelity", text)
+    if tier == "plan":
+        sec.notes.append("This dataset is plan tier only: fidelity (prediction errors against MJX, fall-trigger "
+                         "false alarms and lead times, predicted safe but hit, rescue rate, regret) needs MJX "
+                         "outcomes (rerun with --tier validate or --tier oracle).")
+        return sec
+    for part in ("errors", "triggers", "safety") + (("oracle",) if tier == "oracle" else ()):
+        missing = _missing(frame, part)
+        if missing:
+            sec.notes.append(f"No {part} table: the dataset lacks column(s) {', '.join(missing)}.")
+            continue
+        if part == "errors":
+            for which in ("na", "chosen"):
+                sec.tables.append(Table(f"|prediction error|, {tables.ERRORS[which][1]}",
+                                        tables.prediction_error_table(frame, which)))
+        elif part == "triggers":
+            sec.tables.append(Table("fall trigger: false alarms, missed falls and lead time (vs the baseline)",
+                                    tables.trigger_table(frame)))
+        elif part == "safety":
+            sec.tables.append(Table("predicted safe but hit; harmed and rescued", tables.safety_table(frame)))
+        else:
+            sec.tables.append(Table("oracle: rescue rate among rescuable pushes, planner regret",
+                                    tables.oracle_fidelity_table(frame)))
+    if not _missing(frame, "errors"):
+        _error_cones(sec, frame, plots)
+    return sec
+
+
+_CONE_TITLES = {"na": "No Action: predicted vs the baseline (MJX pass 1)",
+                "chosen": "chosen strategy: predicted vs the controller (MJX pass 2)"}
+
+
+def _error_cones(sec: Section, frame: pd.DataFrame, plots) -> None:
+    import matplotlib.pyplot as plt
+
+    groups, more = _groups(frame)
+    for label, part in groups:
+        fig = plt.figure(figsize=(12.5, 4.8))
+        drawn = False
+        for k, which in enumerate(("na", "chosen")):
+            ax = fig.add_subplot(1, 2, k + 1, projection="polar")
+            err = np.abs(pd.to_numeric(part[tables.ERRORS[which][0]], errors="coerce").to_numpy(float))
+            drawn |= bool(np.isfinite(err).any())
+            plots.polar_error_cone(ax, part["push_direction_deg"].to_numpy(float), err,
+                                   tables.error_by_direction(part, which), _CONE_TITLES[which])
+        fig.suptitle(label, fontsize=10)
+        fig.tight_layout()
+        if not drawn:
+            plt.close(fig)
+            sec.notes.append(f"{label}: no push with both a prediction and an MJX fall direction (no error cone).")
+            continue
+        sec.images.append(Image(f"error_cone_{_slug(label)}.png", f"error cone: {label}",
+                                "Angle: push direction (deg); radius: |wrap(predicted - actual)| of the fall "
+                                "direction (deg). Points: pushes; lines: median and 90th percentile per push "
+                                "direction. Left: No Action vs the baseline; right: the chosen strategy vs the "
+                                "controller.", _png(fig)))
+    if more:
+        sec.notes.append(f"{more} more group(s) without an error cone.")
+
+
 def oracle_section(frame: pd.DataFrame) -> Optional[Section]:
     if "oracle_best_candidate" not in frame.columns:
         return None
-    return Section("Planner vs oracle", "The oracle simulates every candidate strategy in MJX (foot placement "
-                   "only); the planner picks one from pendulum predictions. Harmless: no object hit and no "
-                   "divergence (a safe fall, or a step that caught the fall).", tables=[Table("over the pushes with a control trigger",
-                                                               tables.oracle_table(frame))])
+    return Section("Planner vs oracle", "The oracle simulates every candidate strategy the executor can run in MJX, "
+                   "the ones the planner rejected included (flagged why), each with the full controller; the "
+                   "planner picks one from pendulum predictions. Harmless: no object hit, and the status neither "
+                   "delayed nor diverged (a fall without a hit, or a caught one). Rescuable: the baseline hit and "
+                   "some candidate was harmless. Planner regret: the planner's choice harmful while some "
+                   "candidate was harmless.",
+                   tables=[Table("over the pushes with a control trigger", tables.oracle_table(frame)),
+                           Table("candidates, over the pushes with a control trigger",
+                                 tables.oracle_candidate_table(frame))])
 
 
 def build_sections(frame: pd.DataFrame, manifest: dict, filmstrip: bool = True) -> list[Section]:
     tier = tables.tier_of(frame)
-    sections = [counts_section(frame, tier), map_section(frame, tier), strategy_section(frame),
-                error_section(frame, tier)]
+    sections = [counts_section(frame, tier), fidelity_section(frame, tier), map_section(frame, tier),
+                strategy_section(frame), error_section(frame, tier)]
     oracle = oracle_section(frame)
     if oracle is not None:
         sections.append(oracle)
@@ -351,27 +537,11 @@ def build_report(results, out, *, filmstrip: bool = True, title: Optional[str] =
     if out.exists() and not out.is_dir():
         raise ReportError(f"--out: {out} is a file, not a folder")
     sections = build_sections(frame, manifest, filmstrip=filmstrip)
-    cfg = manifest["config"]
-    meta = {
-        "title": title or f"mjxfall report: {cfg['sweep']['name']}",
-        "dataset": str(results),
-        "tier": tables.tier_of(frame),
-        "pushes": len(frame),
-        "config_sha256": manifest["config_sha256"],
-        "source": manifest.get("source", ""),
-        "versions": ", ".join(f"{k} {v}" for k, v in manifest.get("versions", {}).items() if v),
-        "device": "{platform} ({kind}) x{count}".format(**manifest.get("device", {"platform": "?", "kind": "?",
-                                                                                    "count": 1})),
-        "grid": (f"{len(cfg['grid']['directions_deg'])} directions x {len(cfg['grid']['forces_n'])} forces x "
-                 f"{len(cfg['grid']['durations_s'])} durations x {max(1, len(cfg['grid']['heights_m']))} heights; "
-                 f"models {', '.join(m['name'] for m in cfg['models'])}; scenes "
-                 f"{', '.join(s['name'] for s in cfg['scenes'])}; planner variants "
-                 f"{', '.join(v['name'] for v in cfg['planner_variants'])}"),
-        "generated": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-    }
+    meta = report_meta(frame, manifest, results, title)
     out.mkdir(parents=True, exist_ok=True)
     new_names = {img.name for sec in sections for img in sec.images}
-    for pattern in ("success_*.png", "strategy_*.png", "prediction_error_*.png", "push_*.png", "filmstrip.png"):
+    for pattern in ("success_*.png", "strategy_*.png", "prediction_error_*.png", "error_cone_*.png", "push_*.png",
+                    "filmstrip.png"):
         for old in out.glob(pattern):  # pictures of an earlier report in this folder
             if old.name not in new_names:
                 old.unlink()
@@ -391,6 +561,49 @@ def build_report(results, out, *, filmstrip: bool = True, title: Optional[str] =
     return paths
 
 
+def controller_variants(frame: pd.DataFrame, manifest: dict) -> str:
+    """The controller variant(s) that ran.
+
+    The distinct ``controller_variant`` values, else the config's
+    ``controller.variant``, else ``placement`` (the default). The plan tier
+    runs no controller; it says so.
+    """
+    names = []
+    if "controller_variant" in frame.columns:
+        names = sorted(str(v) for v in frame["controller_variant"].dropna().unique())
+    if not names:
+        variant = ((manifest.get("config") or {}).get("controller") or {}).get("variant")
+        names = [str(variant) if variant else "placement"]
+    text = ", ".join(names)
+    return text + " (not run: plan tier)" if tables.tier_of(frame) == "plan" else text
+
+
+def report_meta(frame: pd.DataFrame, manifest: dict, results, title: Optional[str] = None) -> dict:
+    """The header of the report: dataset, tier, pushes, controller variant(s), grid, config hash, device, versions."""
+    cfg = manifest["config"]
+    grid = cfg["grid"]
+    planners = cfg.get("planner_variants") or grid.get("planner_variants") or []
+    planners = [v["name"] if isinstance(v, dict) else str(v) for v in planners]
+    return {
+        "title": title or f"mjxfall report: {cfg['sweep']['name']}",
+        "dataset": str(results),
+        "tier": tables.tier_of(frame),
+        "pushes": len(frame),
+        "controller": controller_variants(frame, manifest),
+        "config_sha256": manifest["config_sha256"],
+        "source": manifest.get("source", ""),
+        "versions": ", ".join(f"{k} {v}" for k, v in manifest.get("versions", {}).items() if v),
+        "device": "{platform} ({kind}) x{count}".format(**manifest.get("device", {"platform": "?", "kind": "?",
+                                                                                    "count": 1})),
+        "grid": (f"{len(grid['directions_deg'])} directions x {len(grid['forces_n'])} forces x "
+                 f"{len(grid['durations_s'])} durations x {max(1, len(grid['heights_m']))} heights; "
+                 f"models {', '.join(m['name'] for m in cfg['models'])}; scenes "
+                 f"{', '.join(s['name'] for s in cfg['scenes'])}; planner variants "
+                 f"{', '.join(planners) or 'default'}"),
+        "generated": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+    }
+
+
 def render_html(meta: dict, sections: list[Section]) -> str:
     import jinja2
 
@@ -403,8 +616,9 @@ def render_html(meta: dict, sections: list[Section]) -> str:
 
 def render_markdown(meta: dict, sections: list[Section]) -> str:
     lines = [f"# {meta['title']}", ""]
-    for key in ("dataset", "tier", "pushes", "grid", "config_sha256", "source", "device", "versions", "generated"):
-        lines.append(f"- **{key}**: {meta[key]}")
+    for key in ("dataset", "tier", "pushes", "controller", "grid", "config_sha256", "source", "device", "versions",
+                "generated"):
+        lines.append(f"- **{key}**: {meta.get(key, '')}")
     for sec in sections:
         lines += ["", f"## {sec.title}", ""]
         if sec.text:
@@ -420,4 +634,5 @@ def render_markdown(meta: dict, sections: list[Section]) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
-__all__ = ["ReportError", "build_report"]
+__all__ = ["CLASS_MEANING", "OUTCOME_CLASSES", "ReportError", "build_report", "build_sections", "fidelity_section",
+           "outcome_class", "render_html", "render_markdown", "report_meta"]

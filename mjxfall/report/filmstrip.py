@@ -1,11 +1,13 @@
-"""A filmstrip of one push rendered with MuJoCo (``mujoco.Renderer``), where a GL backend exists.
+"""A filmstrip of one push: its MJX trajectories replayed, rendered with MuJoCo (``mujoco.Renderer``).
 
-The replay runs in MuJoCo C: the push through ``xfrc_applied`` on the trunk
-(at the trunk CoM), the joint PD holding the nominal pose (the balance
-controller, then the locked joints of the baseline, approximately: the joints
-are held at the nominal angles, not at the angles of the fall trigger), motors
-off past the maximum inclination. It shows the baseline fall among the scene's
-objects (drawn as cylinders); the controller's strategy is not replayed.
+The frames are the simulation's own: ``mjxfall.sweep.replay.replay_push``
+runs the push's shard again in MJX with ``qpos`` recorded (same config,
+controller variant and batch shape as the sweep) and checks that the re-run
+gives the row's outcome; each frame sets that ``qpos`` in MuJoCo C, runs the
+kinematics only (``mj_kinematics``; no physics) and renders it. Two rows:
+the baseline (no controller) and the controller, side by side in time. The
+scene's objects are drawn as cylinders; every geom group is drawn, so models
+whose collision geoms sit in group 3 are seen too.
 
 Rendering needs OpenGL: ``MUJOCO_GL=egl`` (a GPU, or Mesa's EGL) or
 ``MUJOCO_GL=osmesa`` (Debian's ``libosmesa6`` and PyOpenGL: CPU only). The
@@ -28,40 +30,38 @@ FRAMES = 6
 WIDTH, HEIGHT = 320, 240
 
 
-def render_filmstrip(spec_path: str, push: dict, objects: list, out_png: str, horizon: float = 1.6,
-                     max_inclination_deg: float = 60.0) -> dict:
-    """Simulate and render (in this process: MUJOCO_GL must be set before mujoco is imported)."""
+def render_frames(spec_path: str, rows: dict, times: np.ndarray, objects: list, out_png: str) -> dict:
+    """Render ``{title: (F, nq) qpos frames}`` as one row of FRAMES pictures each (in this process:
+    MUJOCO_GL must be set before mujoco is imported)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import mujoco
 
-    from mjxfall.robot import load_robot, nominal_data
+    from mjxfall.robot import load_robot
 
     robot = load_robot(None, spec_path)
     m = robot.mj_model
-    d = nominal_data(robot)
-    dt = m.opt.timestep
-    n_steps = int(round(horizon / dt))
-    times = np.linspace(0.0, horizon, FRAMES)
-    frame_steps = set(int(round(t / dt)) for t in times)
-    q_nom = robot.nominal_qpos[robot.qpos_adr]
-    direction = np.radians(push["direction_deg"])
-    force = push["force_n"] * np.array([np.cos(direction), np.sin(direction), 0.0])
-    push_steps = int(round(push["duration_s"] / dt))
-    off = False
+    d = mujoco.MjData(m)
+    n = len(times)
+    picks = np.unique(np.linspace(0, n - 1, FRAMES).round().astype(int))
     renderer = mujoco.Renderer(m, HEIGHT, WIDTH)
-    images = []
+    option = mujoco.MjvOption()
+    option.geomgroup[:] = 1  # every group: collision geoms often sit in group 3
+    images = {}
     try:
         cam = mujoco.MjvCamera()
         cam.lookat[:] = [0.0, 0.0, 0.6]
         cam.distance = 4.2
         cam.azimuth = 135.0
         cam.elevation = -25.0
-        for k in range(n_steps + 1):
-            if k in frame_steps:
-                renderer.update_scene(d, cam)
+        for title, qpos in rows.items():
+            images[title] = []
+            for k in picks:
+                d.qpos[:] = qpos[k]
+                mujoco.mj_kinematics(m, d)
+                renderer.update_scene(d, cam, option)
                 scn = renderer.scene
                 for o in objects:
                     if scn.ngeom >= scn.maxgeom or o["radius"] <= 0:
@@ -73,43 +73,31 @@ def render_filmstrip(spec_path: str, push: dict, objects: list, out_png: str, ho
                         np.array([0.55, 0.35, 0.24, 0.75], np.float32),
                     )
                     scn.ngeom += 1
-                images.append((k * dt, renderer.render().copy()))
-            if k == n_steps:
-                break
-            d.xfrc_applied[:] = 0.0
-            if k < push_steps:
-                d.xfrc_applied[robot.trunk_body, :3] = force
-            trunk_z = d.xmat[robot.trunk_body].reshape(3, 3)[:, 2]
-            off = off or np.degrees(np.arccos(np.clip(trunk_z[2], -1, 1))) > max_inclination_deg
-            q = d.qpos[robot.qpos_adr]
-            qd = d.qvel[robot.dof_adr]
-            tau = np.clip(robot.kp * (q_nom - q) - robot.kd * qd, -robot.torque_limit, robot.torque_limit)
-            ctrl = np.zeros(m.nu)
-            ctrl[robot.actuator_ids] = 0.0 if off else tau / robot.actuator_scale
-            d.ctrl[:] = ctrl
-            mujoco.mj_step(m, d)
-            if not np.isfinite(d.qpos).all():
-                break
+                images[title].append((float(times[k]), renderer.render().copy()))
     finally:
         renderer.close()
-    fig, axes = plt.subplots(1, len(images), figsize=(2.2 * len(images), 2.0))
-    for ax, (t, img) in zip(np.atleast_1d(axes), images):
-        ax.imshow(img)
-        ax.set_title(f"t = {t:.2f} s", fontsize=8)
-        ax.axis("off")
+    fig, axes = plt.subplots(len(rows), len(picks), figsize=(2.2 * len(picks), 2.1 * len(rows)), squeeze=False)
+    for r, (title, frames) in enumerate(images.items()):
+        for c, (t, img) in enumerate(frames):
+            ax = axes[r, c]
+            ax.imshow(img)
+            ax.set_title(f"{title}, t = {t:.2f} s" if c == 0 else f"t = {t:.2f} s", fontsize=8)
+            ax.axis("off")
     fig.tight_layout()
     fig.savefig(out_png, dpi=110)
     plt.close(fig)
-    return {"frames": len(images), "backend": os.environ.get("MUJOCO_GL", "")}
+    return {"frames": int(sum(len(v) for v in images.values())), "backend": os.environ.get("MUJOCO_GL", "")}
 
 
-def try_render(spec_path: str, push: dict, objects: list, timeout: float = 180.0) -> tuple[bytes | None, str]:
+def try_render(spec_path: str, rows: dict, times: np.ndarray, objects: list, timeout: float = 180.0) -> tuple[bytes | None, str]:
     """Render in a subprocess with each GL backend in turn; (PNG bytes or None, note)."""
     backends = [os.environ["MUJOCO_GL"]] if os.environ.get("MUJOCO_GL") else ["egl", "osmesa"]
     errors = []
     with tempfile.TemporaryDirectory(prefix="mjxfall_film_") as tmp:
         out_png = str(pathlib.Path(tmp) / "film.png")
-        job = json.dumps({"spec": spec_path, "push": push, "objects": objects, "out": out_png})
+        frames = str(pathlib.Path(tmp) / "frames.npz")
+        np.savez(frames, times=times, **{f"row{i}": q for i, q in enumerate(rows.values())})
+        job = json.dumps({"spec": spec_path, "titles": list(rows), "frames": frames, "objects": objects, "out": out_png})
         for backend in backends:
             env = {**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend}
             try:
@@ -125,38 +113,61 @@ def try_render(spec_path: str, push: dict, objects: list, timeout: float = 180.0
     return None, "; ".join(errors)
 
 
+def pick_row(frame):
+    """The push to film: a rescued one, else a harmed one, else a controller hit, else the first fall."""
+    for col in ("rescued", "harmed", "controller_hit", "fall_triggered"):
+        if col in frame.columns:
+            hits = frame[frame[col].astype(bool)]
+            if len(hits):
+                return hits.iloc[0]
+    return frame.iloc[0]
+
+
 def filmstrip_section(frame, manifest: dict):
     from mjxfall.report.build import Image, Section
-    from mjxfall.sweep.sweep_config import _find
+    from mjxfall.sweep.replay import ReplayError, matches_row, replay_push
+    from mjxfall.sweep.sweep_config import ResolvedSweep, model_spec_path
 
-    sec = Section("Filmstrip", "One push replayed in MuJoCo C and rendered with mujoco.Renderer: the push on the "
-                  "trunk, the joints held by the PD at the nominal pose, motors off past the maximum inclination "
-                  "(the baseline, approximately; the controller's strategy is not replayed). Objects are drawn as "
-                  "cylinders.")
-    falls = frame[frame["fall_triggered"].astype(bool)]
-    row = (falls if len(falls) else frame).iloc[0]
+    sec = Section("Filmstrip", "One push as MJX simulated it: its shard re-run in MJX with the trajectory "
+                  "recorded (the sweep's config, controller variant and batch), each frame's qpos set in MuJoCo "
+                  "and rendered with mujoco.Renderer (kinematics only). Top: the baseline (no controller); bottom: "
+                  "the controller. Objects are drawn as cylinders.")
+    row = pick_row(frame)
     cfg = manifest["config"]
-    model = next((m for m in cfg["models"] if m["name"] == str(row.get("model", ""))), cfg["models"][0])
+    config = ResolvedSweep(data=cfg, sha256=manifest["config_sha256"], source=manifest.get("source") or "")
+    model = next((i for i, m in enumerate(cfg["models"]) if m["name"] == str(row.get("model", ""))), 0)
     scene = next((s for s in cfg["scenes"] if s["name"] == str(row.get("scene", ""))), cfg["scenes"][0])
-    src = pathlib.Path(manifest.get("source") or ".").resolve().parent
-    spec = _find(model["spec"], src)
-    if spec is None:
-        sec.notes.append(f"No filmstrip: the robot spec {model['spec']!r} was not found on this machine.")
+    try:
+        spec = model_spec_path(config, model)
+    except Exception as exc:  # a spec not on this machine: say so, keep the report
+        sec.notes.append(f"No filmstrip: {exc}")
         return sec
-    push = {"direction_deg": float(row["push_direction_deg"]), "force_n": float(row["push_force_n"]),
-            "duration_s": float(row["push_duration_s"])}
-    png, note = try_render(str(spec), push, scene["objects"], timeout=180.0)
+    variant = str(row["controller_variant"]) if "controller_variant" in row else None
+    try:
+        replay = replay_push(config, int(row["push_id"]), variant)
+    except ReplayError as exc:
+        sec.notes.append(f"No filmstrip: {exc}")
+        return sec
+    if not matches_row(replay, row):
+        sec.notes.append(f"The MJX re-run of push_id {int(row['push_id'])} does not reproduce its row (baseline "
+                         f"{replay.baseline_status}, controller {replay.controller_status} vs {row['baseline_status']}, "
+                         f"{row['controller_status']}; a different device or version): the frames show the re-run.")
+    rows = {f"baseline ({replay.baseline_status})": replay.baseline_qpos,
+            f"controller {replay.variant} ({replay.controller_status})": replay.controller_qpos}
+    png, note = try_render(str(spec), rows, replay.times, scene["objects"], timeout=180.0)
     if png is None:
         sec.notes.append("No filmstrip: no OpenGL backend for mujoco.Renderer on this machine (" + note + "). "
                          "Install Debian's libosmesa6 and PyOpenGL and set MUJOCO_GL=osmesa, or use MUJOCO_GL=egl "
                          "on a GPU machine.")
         return sec
-    title = f"push_id {int(row['push_id'])}: {push['force_n']:.0f} N towards {push['direction_deg']:.0f} deg"
+    title = (f"push_id {int(row['push_id'])}: {float(row['push_force_n']):.0f} N towards "
+             f"{float(row['push_direction_deg']):.0f} deg, {row['strategy'] or 'no plan'}")
     sec.images.append(Image("filmstrip.png", title, note, png))
     return sec
 
 
 if __name__ == "__main__":
     job = json.loads(sys.argv[1])
-    info = render_filmstrip(job["spec"], job["push"], job["objects"], job["out"])
-    print(json.dumps(info))
+    data = np.load(job["frames"])
+    rows = {t: data[f"row{i}"] for i, t in enumerate(job["titles"])}
+    print(json.dumps(render_frames(job["spec"], rows, data["times"], job["objects"], job["out"])))

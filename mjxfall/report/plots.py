@@ -220,13 +220,17 @@ def save_figure(fig, path) -> None:
 # --------------------------------------------------------------------------
 # Sweep maps (the report): angle = push direction, radius = push force.
 
-#: Colours of the outcome classes of the polar maps.
+#: Colours of the outcome classes of the polar maps (mjxfall.report.build.outcome_class and predicted_class).
+#: Each class has its own colour: a hit (whatever the status) red, delayed amber, caught teal.
 OUTCOME_COLOURS = {
-    "safe": "#2e9e44",
     "hit": "#c0392b",
-    "no fall": "#9db4c8",
     "diverged": "#111111",
+    "delayed": "#f39c12",
+    "caught": "#138d90",
+    "no fall": "#a9bfd6",
     "unavoidable": "#7b3f9e",
+    "safe": "#2e9e44",
+    "unknown": "#8c8c8c",
     "predicted safe": "#2e9e44",
     "predicted unsafe": "#c0392b",
 }
@@ -287,22 +291,89 @@ def _cell_majority(labels, di, fi, shape):
     return out
 
 
-def polar_category_map(ax, direction_deg, force_n, labels, colours, title):
-    """A polar map of categories (majority per cell); angle = push direction, radius = force (N)."""
+def polar_category_map(ax, direction_deg, force_n, labels, colours, title, *, split=False, legend_keys=None):
+    """A polar map of categories; angle = push direction, radius = force (N).
+
+    Each cell shows the majority category of its pushes, or with ``split``
+    every category present in it, as angular slices in proportion to their
+    pushes (in the order of ``colours``), so that no outcome is hidden by a
+    majority. The legend names every category present with its count of
+    pushes, and every key of ``legend_keys`` even at zero; a category without
+    a colour is drawn grey.
+    """
     d_edges, f_edges, di, fi = polar_bins(direction_deg, force_n)
     shape = (len(d_edges) - 1, len(f_edges) - 1)
-    cells = _cell_majority(np.asarray(labels, dtype=object), di, fi, shape)
-    names = [k for k in colours if np.any(cells == k)]
+    labels = np.asarray(labels, dtype=object).astype(str)
+    present = list(_distinct(labels))
+    order = [k for k in colours if k in present or k in (legend_keys or ())]
+    order += [k for k in present if k not in order]
+    colour = {k: colours.get(k, "#cccccc") for k in order}
+    if split:  # pushes per (cell, category), one pass per category
+        cell = di * shape[1] + fi
+        per = np.stack([np.bincount(cell[labels == k], minlength=shape[0] * shape[1]) for k in order])
+        per = per.reshape(len(order), shape[0], shape[1])
+    else:
+        cells = _cell_majority(labels, di, fi, shape)
     for i in range(shape[0]):
         for j in range(shape[1]):
-            if cells[i, j]:
-                ax.bar(
-                    0.5 * (d_edges[i] + d_edges[i + 1]), f_edges[j + 1] - f_edges[j], width=d_edges[i + 1] - d_edges[i],
-                    bottom=f_edges[j], color=colours.get(cells[i, j], "#cccccc"), edgecolor="white", linewidth=0.3,
-                )
+            width = d_edges[i + 1] - d_edges[i]
+            height = f_edges[j + 1] - f_edges[j]
+            if split:
+                total = per[:, i, j].sum()
+                if not total:
+                    continue
+                start = d_edges[i]
+                for k in np.flatnonzero(per[:, i, j]):  # in the order of ``colours``
+                    w = width * per[k, i, j] / total
+                    ax.bar(start + w / 2, height, width=w, bottom=f_edges[j], color=colour[order[k]], linewidth=0)
+                    start += w
+                ax.bar(0.5 * (d_edges[i] + d_edges[i + 1]), height, width=width, bottom=f_edges[j], fill=False,
+                       edgecolor="white", linewidth=0.6)
+            elif cells[i, j]:
+                ax.bar(0.5 * (d_edges[i] + d_edges[i + 1]), height, width=width, bottom=f_edges[j],
+                       color=colour[cells[i, j]], edgecolor="white", linewidth=0.3)
     _polar_axes(ax, f_edges, title)
-    handles = [patches.Patch(color=colours[k], label=k) for k in names]
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7, frameon=False)
+    handles = [patches.Patch(color=colour[k], label=f"{k} ({int(np.sum(labels == k))})") for k in order]
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7, frameon=False,
+              title="pushes" if split else "majority per cell (pushes)", title_fontsize=7)
+
+
+def _distinct(values):
+    """Distinct values in order of first appearance."""
+    seen = {}
+    for v in values:
+        seen.setdefault(v, None)
+    return list(seen)
+
+
+def polar_error_cone(ax, direction_deg, abs_error_deg, by_direction, title):
+    """The error cone: |prediction error| (radius, deg) by push direction (angle).
+
+    Points: the pushes; lines: the median and the 90th percentile per push
+    direction (``by_direction``, a table of ``tables.error_by_direction``),
+    closed round the circle.
+    """
+    d = np.radians(np.asarray(direction_deg, float))
+    e = np.asarray(abs_error_deg, float)
+    keep = np.isfinite(d) & np.isfinite(e)
+    ax.scatter(d[keep], e[keep], s=16, color="0.15", alpha=0.6, linewidths=0, label="a push", zorder=5)
+    top = max(10.0, float(e[keep].max()) * 1.08) if keep.any() else 10.0
+    if len(by_direction):
+        theta = np.radians(by_direction["push_direction_deg"].to_numpy(float))
+        for col, colour, name in (("|error| median (deg)", "#1f5fbf", "median"),
+                                  ("|error| p90 (deg)", "#c0392b", "90th percentile")):
+            r = by_direction[col].to_numpy(float)
+            if len(theta) > 1:
+                ax.plot(np.append(theta, theta[0]), np.append(r, r[0]), color=colour, lw=1.6, label=name, zorder=4)
+            else:
+                ax.plot(theta, r, "o", color=colour, label=name, zorder=4)
+    ax.set_theta_zero_location("E")
+    ax.set_theta_direction(1)
+    ax.set_ylim(0, top)
+    ax.tick_params(labelsize=7)
+    ax.set_title(title, fontsize=9, pad=12)
+    ax.text(np.radians(100), top * 1.02, "|error| (deg)", fontsize=7, color="0.4")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7, frameon=False)
 
 
 def polar_value_map(ax, direction_deg, force_n, values, title, label, cmap="viridis", vmin=None, vmax=None):

@@ -73,12 +73,28 @@ FLOOR_TOL = 0.005
 
 
 class Status(enum.IntEnum):
-    """Outcome status of one simulated push (stored in results)."""
+    """What happened in one simulated push (DESIGN 3.9); stored in results as :attr:`label`.
 
-    OK = 0  #: simulated to the end; see ``fell``, ``hit``, ``safe``
-    NO_FALL = 1  #: no touchdown within the horizon (no fall trigger, or recovered)
-    DIVERGED = 2  #: a non-finite or runaway state; never a success
-    UNAVOIDABLE = 3  #: set by the planner stage: no safe fall region existed
+    Exactly one per rollout, decided at its end (:func:`finish_outcome`), in
+    this order: diverged, fell (unavoidable where the planner found no safe
+    region), caught or no fall (standing at rest), else delayed.
+    """
+
+    FELL = 0  #: touchdown (CoM below the touchdown height, or a non-foot geom on the floor)
+    CAUGHT = 1  #: a fall trigger fired, yet the robot ended standing at rest
+    NO_FALL = 2  #: no fall trigger at all; standing at rest at the end
+    DELAYED = 3  #: neither fallen nor standing at rest by the cap: the verdict is unknown
+    DIVERGED = 4  #: a non-finite or runaway state
+    UNAVOIDABLE = 5  #: fell, and the planner found no safe fall region (set after the planner)
+
+    @property
+    def label(self) -> str:
+        """The name stored in results: ``fell``, ``caught``, ``no_fall``, ``delayed``, ``diverged``, ``unavoidable``."""
+        return self.name.lower()
+
+
+#: Status labels, indexed by the Status value.
+STATUS_LABELS: tuple[str, ...] = tuple(s.label for s in Status)
 
 
 # --------------------------------------------------------------------------
@@ -270,7 +286,11 @@ def object_hits(geom_xpos: jax.Array, geom_xmat: jax.Array, objects: jax.Array, 
       tables: the robot's GeomTables.
       floor_z: floor height, m.
     """
-    centres = sphere_centres(geom_xpos, geom_xmat, tables)
+    return hits_from_centres(sphere_centres(geom_xpos, geom_xmat, tables), objects, tables, floor_z)
+
+
+def hits_from_centres(centres: jax.Array, objects: jax.Array, tables: GeomTables, floor_z=0.0) -> ObjectHits:
+    """:func:`object_hits` from the cover spheres' world centres (S, 3) already computed."""
     radius = jnp.asarray(tables.sphere_radius, centres.dtype)
     objects = jnp.asarray(objects, centres.dtype)
     depth = radius[:, None] - sphere_cylinder_distance(centres, objects, floor_z)  # (S, N)
@@ -325,7 +345,75 @@ def non_foot_on_floor(geom_xpos: jax.Array, geom_xmat: jax.Array, tables: GeomTa
 
 
 # --------------------------------------------------------------------------
+# Severity of a hit
+
+
+def approach_speeds(dx, centres: jax.Array, objects: jax.Array, hits: ObjectHits, tables: GeomTables,
+                    body_root: np.ndarray) -> jax.Array:
+    """Speed (N,) m/s of each object's deepest overlapping sphere towards that object (0 when moving away).
+
+    The direction is from the sphere centre to the nearest point of the
+    solid cylinder (horizontal towards the axis when the centre is inside
+    it), so a torso falling onto a table top counts its vertical speed and
+    one sliding along a post's side counts nothing.
+
+    Args:
+      dx: one environment's MJX data (velocities current).
+      centres: (S, 3) world sphere centres. objects: (N, 4) rows.
+      hits: the state's ObjectHits (its ``sphere`` per object).
+      tables: GeomTables. body_root: (nbody,) the model's ``body_rootid``.
+    """
+    sphere = hits.sphere
+    c = centres[sphere]  # (N, 3)
+    body = jnp.asarray(tables.sphere_body)[sphere]
+    root = jnp.asarray(body_root)[body]
+    vel = dx.cvel[body, 3:] + jnp.cross(dx.cvel[body, :3], c - dx.subtree_com[root])
+    rel = c[:, :2] - objects[:, :2]
+    dist = safe_norm(rel)
+    radial = rel / jnp.maximum(dist, 1e-9)[:, None]
+    nearest_xy = objects[:, :2] + radial * jnp.minimum(dist, objects[:, 2])[:, None]
+    nearest = jnp.concatenate([nearest_xy, jnp.clip(c[:, 2:], 0.0, objects[:, 3:4])], axis=1)
+    gap = nearest - c
+    gap_norm = safe_norm(gap)
+    inward = jnp.concatenate([-radial, jnp.zeros_like(radial[:, :1])], axis=1)
+    toward = jnp.where((gap_norm > 1e-6)[:, None], gap / jnp.maximum(gap_norm, 1e-9)[:, None], inward)
+    return jnp.maximum(jnp.sum(vel * toward, axis=1), 0.0)
+
+
+def kinetic_energy(m, dx) -> jax.Array:
+    """The robot's kinetic energy 0.5 qvel^T M qvel, J (needs ``fwd_position``: ``qM``)."""
+    from mujoco import mjx
+
+    return 0.5 * jnp.dot(dx.qvel, mjx.mul_m(m, dx, dx.qvel))
+
+
+# --------------------------------------------------------------------------
 # Running monitor and the outcome
+
+
+@_struct.dataclass
+class Readout:
+    """What the monitor reads off one state (one environment).
+
+    Attributes:
+      time: s. com: (3,) world CoM, m.
+      touchdown: bool, the touchdown condition holds.
+      hits: the state's ObjectHits.
+      approach_speed: (N,) m/s, each object's deepest sphere's speed towards it.
+      energy: J, the robot's kinetic energy.
+      resting: bool, the rest test holds (CoM and trunk nearly still, past the push).
+      standing: bool, a sole on the floor and the CoM height within the
+        standing band of nominal.
+    """
+
+    time: jax.Array
+    com: jax.Array
+    touchdown: jax.Array
+    hits: ObjectHits
+    approach_speed: jax.Array
+    energy: jax.Array
+    resting: jax.Array
+    standing: jax.Array
 
 
 @_struct.dataclass
@@ -339,8 +427,15 @@ class Monitor:
       hit: bool, some object was hit.
       hit_object, hit_geom, hit_body: int32 of the first hit, -1 before.
       hit_time: s of the first hit, NaN before.
+      hit_speed: m/s, the hitting sphere's speed towards the object at the
+        first hit (NaN before).
+      hit_energy: J, the robot's kinetic energy at the first hit (NaN before).
       hit_objects: (N,) bool, every object hit so far.
       diverged: bool, a non-finite or runaway state occurred.
+      rest_steps: int32, consecutive monitored steps at rest so far.
+      at_rest: bool, the last ``rest_steps`` reached the rest time.
+      standing: bool, the last monitored state was standing (``Readout``).
+      end_time: s, the time of the last monitored state (NaN before any).
     """
 
     touched: jax.Array
@@ -351,61 +446,154 @@ class Monitor:
     hit_geom: jax.Array
     hit_body: jax.Array
     hit_time: jax.Array
+    hit_speed: jax.Array
+    hit_energy: jax.Array
     hit_objects: jax.Array
     diverged: jax.Array
+    rest_steps: jax.Array
+    at_rest: jax.Array
+    standing: jax.Array
+    end_time: jax.Array
 
 
 def init_monitor(n_objects: int, dtype=jnp.float32) -> Monitor:
     """A Monitor before the first step: nothing happened yet."""
     nan = jnp.full((), jnp.nan, dtype)
     minus = jnp.full((), -1, jnp.int32)
+    false = jnp.zeros((), bool)
     return Monitor(
-        touched=jnp.zeros((), bool),
+        touched=false,
         touchdown_time=nan,
         touchdown_com=jnp.full((3,), jnp.nan, dtype),
-        hit=jnp.zeros((), bool),
+        hit=false,
         hit_object=minus,
         hit_geom=minus,
         hit_body=minus,
         hit_time=nan,
+        hit_speed=nan,
+        hit_energy=nan,
         hit_objects=jnp.zeros((n_objects,), bool),
-        diverged=jnp.zeros((), bool),
+        diverged=false,
+        rest_steps=jnp.zeros((), jnp.int32),
+        at_rest=false,
+        standing=false,
+        end_time=nan,
     )
 
 
-def update_monitor(mon: Monitor, time, com, touchdown_now, hits: ObjectHits, active) -> Monitor:
-    """Fold one step into the monitor.
+def update_monitor(mon: Monitor, r: Readout, active, rest_steps_needed: int) -> Monitor:
+    """Fold one step's Readout into the monitor.
 
     Args:
       mon: the monitor so far.
-      time: s, the time of the state checked.
-      com: (3,) world CoM of that state, m.
-      touchdown_now: bool, the touchdown condition holds in that state.
-      hits: the state's ObjectHits.
+      r: the Readout of the state checked.
       active: bool; False leaves the monitor unchanged (a finished or
         frozen environment).
+      rest_steps_needed: consecutive resting steps that make "at rest"
+        (static: the rest time over the time step).
     """
-    first_touch = active & ~mon.touched & touchdown_now
-    any_hit = active & jnp.any(hits.hit)
-    first_hit = any_hit & ~mon.hit
-    if hits.hit.shape[0] == 0:  # a scene without objects
-        return mon.replace(
-            touched=mon.touched | first_touch,
-            touchdown_time=jnp.where(first_touch, time, mon.touchdown_time),
-            touchdown_com=jnp.where(first_touch, com, mon.touchdown_com),
-        )
-    which = jnp.argmax(jnp.where(hits.hit, hits.depth, -jnp.inf)).astype(jnp.int32)
-    return mon.replace(
+    first_touch = active & ~mon.touched & r.touchdown
+    rest_steps = jnp.where(r.resting, mon.rest_steps + 1, 0).astype(jnp.int32)
+    new = mon.replace(
         touched=mon.touched | first_touch,
-        touchdown_time=jnp.where(first_touch, time, mon.touchdown_time),
-        touchdown_com=jnp.where(first_touch, com, mon.touchdown_com),
+        touchdown_time=jnp.where(first_touch, r.time, mon.touchdown_time),
+        touchdown_com=jnp.where(first_touch, r.com, mon.touchdown_com),
+        rest_steps=jnp.where(active, rest_steps, mon.rest_steps),
+        at_rest=jnp.where(active, rest_steps >= rest_steps_needed, mon.at_rest),
+        standing=jnp.where(active, r.standing, mon.standing),
+        end_time=jnp.where(active, r.time, mon.end_time),
+    )
+    if r.hits.hit.shape[0] == 0:  # a scene without objects
+        return new
+    any_hit = active & jnp.any(r.hits.hit)
+    first_hit = any_hit & ~mon.hit
+    which = jnp.argmax(jnp.where(r.hits.hit, r.hits.depth, -jnp.inf)).astype(jnp.int32)
+    return new.replace(
         hit=mon.hit | any_hit,
         hit_object=jnp.where(first_hit, which, mon.hit_object),
-        hit_geom=jnp.where(first_hit, hits.geom[which], mon.hit_geom),
-        hit_body=jnp.where(first_hit, hits.body[which], mon.hit_body),
-        hit_time=jnp.where(first_hit, time, mon.hit_time),
-        hit_objects=mon.hit_objects | (active & hits.hit),
+        hit_geom=jnp.where(first_hit, r.hits.geom[which], mon.hit_geom),
+        hit_body=jnp.where(first_hit, r.hits.body[which], mon.hit_body),
+        hit_time=jnp.where(first_hit, r.time, mon.hit_time),
+        hit_speed=jnp.where(first_hit, r.approach_speed[which], mon.hit_speed),
+        hit_energy=jnp.where(first_hit, r.energy, mon.hit_energy),
+        hit_objects=mon.hit_objects | (active & r.hits.hit),
     )
+
+
+@functools.lru_cache(maxsize=32)
+def nominal_com_height(robot) -> float:
+    """The robot's CoM height above the floor at its nominal pose, m (host, once per robot)."""
+    from mjxfall.robot import nominal_data
+
+    return float(nominal_data(robot).subtree_com[robot.trunk_body][2] - robot.floor_z)
+
+
+def read_state(m, dk, robot, tables: GeomTables, objects: jax.Array, config, settle_from) -> Readout:
+    """The monitor's Readout of one state (DESIGN 3.9), shared by pass 1 and pass 2.
+
+    Args:
+      m: the MJX model. dk: one environment's data holding the kinematics
+        and velocities of its own state (``controlled_step``'s view).
+      robot: RobotModel (static). tables: its GeomTables.
+      objects: (N, 4) world ``[x, y, r, height]`` rows, m.
+      config: the ``RolloutConfig`` (touchdown, rest and standing settings).
+      settle_from: s; the rest test holds only from this time on (the end
+        of the push: a robot at rest before the push is not finished).
+    """
+    from mjxfall.sim import mjx_state
+
+    floor_z = float(robot.floor_z)
+    com = mjx_state.com_position(dk, robot)
+    low_com = com[2] - floor_z < robot.touchdown_height
+    on_floor = non_foot_on_floor(dk.geom_xpos, dk.geom_xmat, tables, floor_z, config.floor_tol)
+    centres = sphere_centres(dk.geom_xpos, dk.geom_xmat, tables)
+    hits = hits_from_centres(centres, objects, tables, floor_z)
+    speeds = approach_speeds(dk, centres, objects, hits, tables, np.asarray(robot.mj_model.body_rootid))
+    vel = mjx_state.com_velocity(dk, robot)
+    spin = safe_norm(dk.cvel[robot.trunk_body, :3])
+    resting = (dk.time >= settle_from) & (safe_norm(vel) < config.rest_speed) & (spin < config.rest_angular_speed)
+    soles, axes = mjx_state.sole_frames(dk, robot)
+    on_soles = jnp.any(mjx_state.contact_from_frames(soles, axes, robot, config.contact_height_tol,
+                                                     config.contact_tilt_tol))
+    nominal = nominal_com_height(robot)
+    upright = jnp.abs(com[2] - floor_z - nominal) <= config.standing_band * nominal
+    return Readout(
+        time=dk.time,
+        com=com,
+        touchdown=low_com | on_floor,
+        hits=hits,
+        approach_speed=speeds,
+        energy=kinetic_energy(m, dk),
+        resting=resting,
+        standing=on_soles & upright & ~(low_com | on_floor),
+    )
+
+
+def monitor_step(m, dk, dx_next, mon: Monitor, active, robot, tables: GeomTables, objects, config, settle_from):
+    """One step of the run-to-rest monitor, shared by pass 1 and pass 2.
+
+    Reads the state the controller saw (``dk``, time t), folds it into the
+    monitor, checks the next state ``dx_next`` for divergence (a non-finite
+    ``qpos``/``qvel`` or any speed above ``config.max_speed``) and decides
+    whether the environment is finished: diverged, at rest (the rest test
+    held for ``config.rest_steps`` steps in a row, fallen or standing), or
+    at the cap ``config.n_steps * dt``. Hits are checked every step until
+    then, so a body that rolls into an object after touchdown is a hit.
+
+    Returns:
+      (monitor, advance: bool, keep the new state (active and finite),
+      finished: bool, the environment stops here).
+    """
+    dt = float(robot.mj_model.opt.timestep)
+    r = read_state(m, dk, robot, tables, objects, config, settle_from)
+    mon = update_monitor(mon, r, active, config.rest_steps)
+    finite = jnp.all(jnp.isfinite(dx_next.qpos)) & jnp.all(jnp.isfinite(dx_next.qvel))
+    bounded = jnp.all(jnp.abs(jnp.where(jnp.isfinite(dx_next.qvel), dx_next.qvel, 0.0)) <= config.max_speed)
+    diverged_now = active & ~(finite & bounded)
+    mon = mon.replace(diverged=mon.diverged | diverged_now)
+    at_cap = r.time + dt >= config.n_steps * dt - 0.5 * dt
+    finished = diverged_now | (active & (mon.at_rest | at_cap))
+    return mon, active & ~diverged_now, finished
 
 
 @_struct.dataclass
@@ -414,22 +602,34 @@ class Outcome:
 
     Attributes:
       status: int32 :class:`Status`.
-      fell: bool, touchdown within the horizon.
+      fell: bool, touchdown happened (at any time before the end).
+      caught: bool, status CAUGHT: a fall trigger fired and the robot ended
+        standing at rest.
+      at_rest: bool, the rollout ended at rest (not at the cap).
+      harmless: bool, no object hit and the status is neither DELAYED nor
+        DIVERGED (a safe fall, a caught one, or no fall).
+      safe: bool, fell and hit nothing and did not diverge.
       touchdown_time: s from the push start, NaN without touchdown.
       touchdown_com: (3,) world CoM at touchdown, m (NaN without).
-      hit: bool, some object was hit (up to touchdown plus the margin).
+      hit: bool, some object was hit (up to the end of the rollout).
       hit_object: int32 row of the first object hit, -1 if none.
       hit_geom, hit_body: int32 geom and body that hit it first, -1 if none.
       hit_time: s of the first hit, NaN if none.
+      hit_speed: m/s, speed of the hitting body towards the object then.
+      hit_energy: J, the robot's kinetic energy then.
       hit_objects: (N,) bool, every object hit.
+      end_time: s, when the rollout stopped (at rest, diverged or the cap).
       actual_direction: rad in [-pi, pi): direction of the CoM ground
         projection's displacement from the control trigger to touchdown;
         NaN without both.
-      safe: bool, fell and hit nothing and did not diverge.
     """
 
     status: jax.Array
     fell: jax.Array
+    caught: jax.Array
+    at_rest: jax.Array
+    harmless: jax.Array
+    safe: jax.Array
     touchdown_time: jax.Array
     touchdown_com: jax.Array
     hit: jax.Array
@@ -437,47 +637,69 @@ class Outcome:
     hit_geom: jax.Array
     hit_body: jax.Array
     hit_time: jax.Array
+    hit_speed: jax.Array
+    hit_energy: jax.Array
     hit_objects: jax.Array
+    end_time: jax.Array
     actual_direction: jax.Array
-    safe: jax.Array
 
 
 def harmless(outcome: Outcome) -> jax.Array:
-    """No object hit and no divergence: a safe fall, or no fall at all (bool, batch shape)."""
-    return ~outcome.hit & (outcome.status != Status.DIVERGED)
+    """No object hit, and neither delayed nor diverged (bool, batch shape): a safe fall, a caught one, or no fall."""
+    return outcome.harmless
 
 
-def finish_outcome(mon: Monitor, com_at_control, controlled, horizon) -> Outcome:
+def _is_harmless(hit, status):
+    return ~hit & (status != Status.DELAYED) & (status != Status.DIVERGED)
+
+
+def finish_outcome(mon: Monitor, com_at_control, controlled, fall_triggered) -> Outcome:
     """The Outcome from a final Monitor.
+
+    Status, in this order: DIVERGED; FELL (a touchdown at any time before
+    the end); standing at rest at the end: CAUGHT after a fall trigger,
+    NO_FALL without one; else DELAYED (still moving at the cap, or at rest
+    but neither standing nor down).
 
     Args:
       mon: the monitor after the last step.
       com_at_control: (3,) world CoM at the control trigger, m.
       controlled: bool, the control trigger fired.
-      horizon: s; a touchdown later than this does not count as a fall.
+      fall_triggered: bool, the fall trigger fired.
     """
-    fell = mon.touched & (mon.touchdown_time <= horizon)
+    fell = mon.touched
+    standing_still = ~fell & mon.at_rest & mon.standing
+    status = jnp.where(
+        mon.diverged, Status.DIVERGED,
+        jnp.where(fell, Status.FELL,
+                  jnp.where(standing_still, jnp.where(fall_triggered, Status.CAUGHT, Status.NO_FALL),
+                            Status.DELAYED))).astype(jnp.int32)
     delta = mon.touchdown_com[:2] - com_at_control[:2]
     direction = wrap_angle(safe_atan2(delta[1], delta[0]))
     direction = jnp.where(fell & controlled, direction, jnp.nan)
-    status = jnp.where(mon.diverged, Status.DIVERGED, jnp.where(fell, Status.OK, Status.NO_FALL)).astype(jnp.int32)
     return Outcome(
         status=status,
         fell=fell,
-        touchdown_time=jnp.where(fell, mon.touchdown_time, jnp.nan),
-        touchdown_com=jnp.where(fell, mon.touchdown_com, jnp.nan),
+        caught=status == Status.CAUGHT,
+        at_rest=mon.at_rest,
+        harmless=_is_harmless(mon.hit, status),
+        safe=fell & ~mon.hit & ~mon.diverged,
+        touchdown_time=mon.touchdown_time,
+        touchdown_com=mon.touchdown_com,
         hit=mon.hit,
         hit_object=mon.hit_object,
         hit_geom=mon.hit_geom,
         hit_body=mon.hit_body,
         hit_time=mon.hit_time,
+        hit_speed=mon.hit_speed,
+        hit_energy=mon.hit_energy,
         hit_objects=mon.hit_objects,
+        end_time=mon.end_time,
         actual_direction=direction,
-        safe=fell & ~mon.hit & ~mon.diverged,
     )
 
 
 def mark_unavoidable(outcome: Outcome, unavoidable) -> Outcome:
-    """Set ``Status.UNAVOIDABLE`` where the planner found no safe region (an OK status only)."""
-    status = jnp.where(unavoidable & (outcome.status == Status.OK), Status.UNAVOIDABLE, outcome.status)
+    """Set ``Status.UNAVOIDABLE`` where the planner found no safe region (a FELL status only)."""
+    status = jnp.where(unavoidable & (outcome.status == Status.FELL), Status.UNAVOIDABLE, outcome.status)
     return outcome.replace(status=status.astype(jnp.int32))

@@ -27,12 +27,16 @@ environments:
    are collinear (``collinearity_residual < collinear_tolerance``) or
    ``control_time_limit`` has passed since the fall trigger, the full restart
    state (:class:`Latched`) and the planner's ``RobotState`` are latched.
-6. **Monitor**: object hits and touchdown every step (``mjxfall.sim.outcomes``);
-   an environment is frozen (its state kept, nothing more recorded) from
-   touchdown plus ``touchdown_margin``, at the end of the horizon, or when it
-   diverges: a non-finite ``qpos``/``qvel`` or any speed above ``max_speed``;
-   the last finite state is kept with ``jnp.where``, so nothing downstream
-   sees a NaN.
+6. **Monitor** (``mjxfall.sim.outcomes.monitor_step``, shared with pass 2):
+   object hits, touchdown, the hit's severity and the rest test every step.
+   A rollout **runs to rest**: it goes on after touchdown until the robot
+   is at rest (CoM slower than ``rest_speed`` and trunk turning slower than
+   ``rest_angular_speed`` for ``rest_steps`` steps in a row, after the push)
+   or the hard cap ``n_steps``, with hits checked every step until then.
+   An environment is frozen (its state kept, nothing more recorded) from
+   then on, or when it diverges: a non-finite ``qpos``/``qvel`` or any speed
+   above ``max_speed``; the last finite state is kept with ``jnp.where``, so
+   nothing downstream sees a NaN.
 
 Each step is split as MuJoCo's ``mj_step1``/``mj_step2``
 (:func:`controlled_step`): position and velocity stages first, so the
@@ -82,61 +86,100 @@ class RolloutConfig:
         (``fall_margin``, ``inclination_limit``, ``collinear_tolerance``,
         ``control_time_limit``, ``collinear_window``; the control period is
         ``control_stride * dt``).
-      horizon: s; a touchdown later than this is not a fall.
-      touchdown_margin: s simulated (and monitored for hits) after touchdown.
       max_inclination: trunk inclination past which the motors go off, rad.
       contact_height_tol, contact_tilt_tol: the geometric sole contact test
         (m, rad; ``mjxfall.sim.mjx_state``).
       floor_tol: a non-foot geom this close to the floor (m) is a touchdown.
       max_speed: any |qvel| entry above this (m/s or rad/s) counts as diverged.
-      n_steps: scan length; covers horizon + touchdown_margin (static).
+      rest_speed: m/s; at rest: the CoM slower than this ...
+      rest_angular_speed: rad/s; ... and the trunk turning slower than this,
+        for ``rest_steps`` steps in a row, after the push.
+      standing_band: standing: a sole on the floor and the CoM height within
+        this fraction of its nominal height.
+      n_steps: scan length: the hard cap ``max_time / dt`` (static). A
+        rollout runs until at rest or this cap, whichever comes first.
+      rest_steps: steps of rest that end a rollout (static).
       control_every: MJX steps per control-trigger sample (static).
       record_com: also return the CoM of every step, (T, 3) (static; for
         tests and pictures, off in sweeps).
+      record_qpos: also return ``qpos`` every ``record_every`` steps (static;
+        the report's filmstrip replays them).
+      record_every: steps between recorded ``qpos`` frames (static).
     """
 
     planner: PlannerConfig
-    horizon: jax.Array
-    touchdown_margin: jax.Array
     max_inclination: jax.Array
     contact_height_tol: jax.Array
     contact_tilt_tol: jax.Array
     floor_tol: jax.Array
     max_speed: jax.Array
-    n_steps: int = _struct.static_field(default=500)
+    rest_speed: jax.Array
+    rest_angular_speed: jax.Array
+    standing_band: jax.Array
+    n_steps: int = _struct.static_field(default=700)
+    rest_steps: int = _struct.static_field(default=40)
     control_every: int = _struct.static_field(default=4)
     record_com: bool = _struct.static_field(default=False)
+    record_qpos: bool = _struct.static_field(default=False)
+    record_every: int = _struct.static_field(default=10)
+
+
+#: Default hard cap beyond the horizon, s (DESIGN 3.9: at least horizon + 1.5 s).
+CAP_BEYOND_HORIZON = 1.5
+#: Default rest test: CoM speed (m/s), trunk angular speed (deg/s), held this long (s).
+REST_SPEED = 0.02
+REST_ANGULAR_SPEED_DEG = 5.0
+REST_TIME = 0.2
+#: Default standing band: the CoM height within this fraction of nominal.
+STANDING_BAND = 0.15
 
 
 def make_rollout_config(
     timestep: float,
     *,
     horizon: float = 2.0,
-    touchdown_margin: float = 0.5,
+    max_time: Optional[float] = None,
     max_inclination_deg: float = 60.0,
     contact_height_tol: float = mjx_state.CONTACT_HEIGHT_TOL,
     contact_tilt_deg: float = math.degrees(mjx_state.CONTACT_TILT_TOL),
     floor_tol: float = outcomes.FLOOR_TOL,
     max_speed: float = 1.0e3,
+    rest_speed: float = REST_SPEED,
+    rest_angular_speed_deg: float = REST_ANGULAR_SPEED_DEG,
+    rest_time: float = REST_TIME,
+    standing_band: float = STANDING_BAND,
     planner: Optional[PlannerConfig] = None,
     record_com: bool = False,
+    record_qpos: bool = False,
+    record_every: int = 10,
 ) -> RolloutConfig:
-    """A RolloutConfig in user units (s, deg, m) for a model of the given time step (s)."""
+    """A RolloutConfig in user units (s, deg, m) for a model of the given time step (s).
+
+    ``horizon`` is the time by which a fall is expected; rollouts run on to
+    rest or to the hard cap ``max_time`` (default ``horizon + 1.5`` s).
+    """
     planner = default_planner_config() if planner is None else planner
+    max_time = horizon + CAP_BEYOND_HORIZON if max_time is None else max_time
+    if not max_time > 0:
+        raise ValueError(f"max_time: must be > 0 s (got {max_time})")
     period = planner.control_stride * planner.dt
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     return RolloutConfig(
         planner=planner,
-        horizon=f32(horizon),
-        touchdown_margin=f32(touchdown_margin),
         max_inclination=f32(math.radians(max_inclination_deg)),
         contact_height_tol=f32(contact_height_tol),
         contact_tilt_tol=f32(math.radians(contact_tilt_deg)),
         floor_tol=f32(floor_tol),
         max_speed=f32(max_speed),
-        n_steps=int(math.ceil((horizon + touchdown_margin) / timestep - 1e-6)),
+        rest_speed=f32(rest_speed),
+        rest_angular_speed=f32(math.radians(rest_angular_speed_deg)),
+        standing_band=f32(standing_band),
+        n_steps=int(math.ceil(max_time / timestep - 1e-6)),
+        rest_steps=max(1, int(round(rest_time / timestep))),
         control_every=max(1, int(round(period / timestep))),
         record_com=bool(record_com),
+        record_qpos=bool(record_qpos),
+        record_every=max(1, int(record_every)),
     )
 
 
@@ -219,6 +262,8 @@ class Pass1Result:
       final_qpos: (B, nq), final_time: (B,) s, the state the run ended in.
       com_path: (B, T, 3) world CoM before every step when
         ``config.record_com``, else None.
+      qpos_path: (B, F, nq) ``qpos`` every ``config.record_every`` steps from
+        t = 0 when ``config.record_qpos``, else None.
     """
 
     fall_triggered: jax.Array
@@ -233,6 +278,7 @@ class Pass1Result:
     final_qpos: jax.Array
     final_time: jax.Array
     com_path: Optional[jax.Array]
+    qpos_path: Optional[jax.Array] = None
 
 
 # --------------------------------------------------------------------------
@@ -378,13 +424,13 @@ def _select(pred, a, b):
 
 
 def _env_scan(m: mjx.Model, push: Push, objects: jax.Array, carry: _Carry, robot, tables: GeomTables, config: RolloutConfig):
-    """The scan of one environment; returns (final carry, CoM path or None)."""
+    """The scan of one environment; returns (final carry, recorded path or None)."""
     dt = float(robot.mj_model.opt.timestep)
-    t_end = config.n_steps * dt
     floor_z = float(robot.floor_z)
     objects = jnp.asarray(objects, jnp.float32)
+    settle_from = push.duration
 
-    def body(c: _Carry, _):
+    def body(c: _Carry, k):
         dx0 = c.dx
         t = dx0.time
 
@@ -394,12 +440,9 @@ def _env_scan(m: mjx.Model, push: Push, objects: jax.Array, carry: _Carry, robot
 
         dx1, (ctl, fired, com, state, dk) = controlled_step(m, dx0, control)
         active = ~c.done
-
         # Monitor: the state the controller saw (dk's kinematics, time t).
-        low_com = com[2] - floor_z < robot.touchdown_height
-        on_floor = outcomes.non_foot_on_floor(dk.geom_xpos, dk.geom_xmat, tables, floor_z, config.floor_tol)
-        hits = outcomes.object_hits(dk.geom_xpos, dk.geom_xmat, objects, tables, floor_z)
-        mon = outcomes.update_monitor(c.mon, t, com, low_com | on_floor, hits, active)
+        mon, advance, finished = outcomes.monitor_step(m, dk, dx1, c.mon, active, robot, tables, objects, config,
+                                                       settle_from)
 
         # Latch at the control trigger: the state before this step.
         latch_now = active & fired
@@ -414,23 +457,27 @@ def _env_scan(m: mjx.Model, push: Push, objects: jax.Array, carry: _Carry, robot
         robot_state = _select(latch_now, state, c.robot_state)
         com_at_control = jnp.where(latch_now, com, c.com_at_control)
 
-        # Divergence: keep the last finite state.
-        finite = jnp.all(jnp.isfinite(dx1.qpos)) & jnp.all(jnp.isfinite(dx1.qvel))
-        bounded = jnp.all(jnp.abs(jnp.where(jnp.isfinite(dx1.qvel), dx1.qvel, 0.0)) <= config.max_speed)
-        diverged_now = active & ~(finite & bounded)
-        mon = mon.replace(diverged=mon.diverged | diverged_now)
-        advance = active & ~diverged_now
-        dx_next = _keep_state(advance, dx1, dx0)
+        dx_next = _keep_state(advance, dx1, dx0)  # a diverged environment keeps its last finite state
         ctl = _select(active, ctl, c.ctl)
+        done = c.done | finished
+        return _Carry(dx_next, ctl, mon, latched, robot_state, com_at_control, done), _record(config, com, dx0, k)
 
-        finished = (mon.touched & (t >= mon.touchdown_time + config.touchdown_margin - 0.5 * dt)) | (
-            t + dt >= t_end - 0.5 * dt
-        )
-        done = c.done | diverged_now | (active & finished)
-        out = com if config.record_com else None
-        return _Carry(dx_next, ctl, mon, latched, robot_state, com_at_control, done), out
+    return jax.lax.scan(body, carry, jnp.arange(config.n_steps))
 
-    return jax.lax.scan(body, carry, None, length=config.n_steps)
+
+def _record(config: RolloutConfig, com, dx0: mjx.Data, k):
+    """The per-step outputs of a scan: the CoM and/or ``qpos`` (every ``record_every`` steps), as asked."""
+    out = {}
+    if config.record_com:
+        out["com"] = com
+    if config.record_qpos:
+        out["qpos"] = dx0.qpos
+    return out or None
+
+
+def recorded_qpos(path, config: RolloutConfig):
+    """The ``qpos`` frames (B, F, nq) of a recorded path, every ``record_every`` steps from the scan start."""
+    return None if path is None or "qpos" not in path else path["qpos"][:, :: config.record_every]
 
 
 def _run(m, pushes, objects, carry, robot, tables, config):
@@ -525,9 +572,8 @@ _initial_carry_jit = jax.jit(_initial_carry, static_argnames=("robot", "n_object
 
 def _result(final: _Carry, path, config: RolloutConfig) -> Pass1Result:
     ctl = final.ctl
-    outcome = jax.vmap(outcomes.finish_outcome, in_axes=(0, 0, 0, None))(
-        final.mon, final.com_at_control, ctl.control_triggered, config.horizon
-    )
+    outcome = jax.vmap(outcomes.finish_outcome)(final.mon, final.com_at_control, ctl.control_triggered,
+                                                ctl.fall_triggered)
     return Pass1Result(
         fall_triggered=ctl.fall_triggered,
         fall_time=ctl.fall_time,
@@ -540,7 +586,8 @@ def _result(final: _Carry, path, config: RolloutConfig) -> Pass1Result:
         outcome=outcome,
         final_qpos=final.dx.qpos,
         final_time=final.dx.time,
-        com_path=path,
+        com_path=None if path is None else path.get("com"),
+        qpos_path=recorded_qpos(path, config),
     )
 
 
@@ -600,7 +647,7 @@ def pass2_no_action(
     (:func:`restart_data`) with pass 1's controller state (joints locked at
     the fall trigger's angles, motors off past the inclination limit) and
     monitor (hits so far), and runs the same compiled scan as pass 1 until
-    touchdown plus the margin or the horizon's end time. Environments
+    rest or the cap. Environments
     without a control trigger keep pass 1's outcome.
 
     Args: as :func:`pass1`, plus ``p1``, the pass-1 result of the same

@@ -59,6 +59,7 @@ class _Context:
     planner_configs: list
     rollout_configs: list
     seen: set
+    bodies: list
 
 
 _CONTEXTS: dict = {}
@@ -103,22 +104,37 @@ def context(config: ResolvedSweep, model: int, scene: int) -> _Context:
     planners = [_planner_config(v, reach) for v in config.data["planner_variants"]]
     rollouts = []
     if mx is not None:
-        from mjxfall.sim.rollout import make_rollout_config
-
-        r = config.data["rollout"]
-        rollouts = [
-            make_rollout_config(
-                robot.mj_model.opt.timestep,
-                horizon=r["horizon_s"],
-                touchdown_margin=r["touchdown_margin_s"],
-                max_inclination_deg=r["max_inclination_deg"],
-                planner=p,
-            )
-            for p in planners
-        ]
-    ctx = _Context(robot, mx, robot.planner_params(), planners, rollouts, set())
+        rollouts = [rollout_config(config, robot, p) for p in planners]
+    ctx = _Context(robot, mx, robot.planner_params(), planners, rollouts, set(), body_names(robot))
     _CONTEXTS[key] = ctx
     return ctx
+
+
+def rollout_config(config: ResolvedSweep, robot, planner, **record):
+    """The RolloutConfig of a resolved sweep's ``[rollout]`` table for one robot and planner variant."""
+    from mjxfall.sim.rollout import make_rollout_config
+
+    r = config.data["rollout"]
+    return make_rollout_config(
+        robot.mj_model.opt.timestep,
+        horizon=r["horizon_s"],
+        max_time=r["max_time_s"],
+        rest_speed=r["rest_speed_mps"],
+        rest_angular_speed_deg=r["rest_angular_speed_dps"],
+        rest_time=r["rest_time_s"],
+        standing_band=r["standing_band"],
+        max_inclination_deg=r["max_inclination_deg"],
+        planner=planner,
+        **record,
+    )
+
+
+def controller_variants(config: ResolvedSweep) -> tuple[list[str], bool]:
+    """The controller variants a validate/oracle shard runs, and whether rows carry a ``controller_variant`` column."""
+    variants = config.data["grid"].get("controller_variants") or []
+    if variants:
+        return list(variants), True
+    return [config.data.get("controller", {}).get("variant", "placement")], False
 
 
 def scene_objects(config: ResolvedSweep, scene: int) -> np.ndarray:
@@ -172,20 +188,41 @@ def _plan_columns(plan, active, control_time) -> dict:
     }
 
 
-def _outcome_columns(prefix: str, o, names: list[str]) -> dict:
-    hit_obj = np.asarray(o.hit_object, np.int32)
-    named = np.array(list(names) + [""], dtype=object)
+def _names(labels: list[str], index: np.ndarray) -> np.ndarray:
+    """``labels[index]`` where ``index`` >= 0, else ""."""
+    named = np.array(list(labels) + [""], dtype=object)
+    index = np.asarray(index, np.int64)
+    return named[np.where((index >= 0) & (index < len(labels)), index, len(labels))].astype(str)
+
+
+def _outcome_columns(prefix: str, o, names: list[str], bodies: list[str]) -> dict:
+    status = np.asarray(o.status)
     return {
-        f"{prefix}_status": STATUS[np.asarray(o.status)],
+        f"{prefix}_status": STATUS[status],
         f"{prefix}_fell": np.asarray(o.fell, bool),
-        f"{prefix}_safe": np.asarray(o.safe, bool) & (np.asarray(o.status) != 2),
+        f"{prefix}_caught": np.asarray(o.caught, bool),
+        f"{prefix}_safe": np.asarray(o.safe, bool),
+        f"{prefix}_harmless": np.asarray(o.harmless, bool),
         f"{prefix}_hit": np.asarray(o.hit, bool),
-        f"{prefix}_hit_object": hit_obj,
-        f"{prefix}_hit_object_name": named[np.where(hit_obj >= 0, np.minimum(hit_obj, len(names)), len(names))].astype(str),
+        f"{prefix}_hit_object": np.asarray(o.hit_object, np.int32),
+        f"{prefix}_hit_object_name": _names(names, o.hit_object),
+        f"{prefix}_hit_body_name": _names(bodies, o.hit_body),
         f"{prefix}_hit_time_s": np.asarray(o.hit_time, np.float64),
+        f"{prefix}_hit_speed_mps": np.asarray(o.hit_speed, np.float64),
+        f"{prefix}_hit_energy_j": np.asarray(o.hit_energy, np.float64),
         f"{prefix}_touchdown_time_s": np.asarray(o.touchdown_time, np.float64),
         f"{prefix}_direction_deg": _deg(o.actual_direction),
+        f"{prefix}_end_time_s": np.asarray(o.end_time, np.float64),
+        f"{prefix}_at_rest": np.asarray(o.at_rest, bool),
     }
+
+
+def body_names(robot) -> list[str]:
+    """The MuJoCo body names of a robot's model, by body id."""
+    import mujoco
+
+    m = robot.mj_model
+    return [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or f"body{b}" for b in range(m.nbody)]
 
 
 def _push_columns(grid, lo, hi) -> dict:
@@ -212,12 +249,12 @@ def plan_tier_rows(result, count: int) -> dict:
     return cols
 
 
-def validate_rows(val, count: int, names: list[str]) -> dict:
+def validate_rows(val, count: int, names: list[str], bodies: list[str]) -> dict:
     host = jax.tree.map(lambda a: np.asarray(a)[:count], (val.baseline, val.controller, val.plan, val.control_triggered,
                                                           val.rescued, val.harmed, val.prediction_error,
-                                                          val.pass1.fall_triggered, val.pass1.fall_time,
-                                                          val.pass1.control_time, val.pass1.steady))
-    base, ctrl, plan, trig, rescued, harmed, err, fall, fall_t, ctrl_t, steady = host
+                                                          val.na_prediction_error, val.pass1.fall_triggered,
+                                                          val.pass1.fall_time, val.pass1.control_time, val.pass1.steady))
+    base, ctrl, plan, trig, rescued, harmed, err, na_err, fall, fall_t, ctrl_t, steady = host
     trig = trig.astype(bool)
     control_time = np.asarray(ctrl_t, np.float64)
     cols = {
@@ -228,38 +265,49 @@ def validate_rows(val, count: int, names: list[str]) -> dict:
         "steady": steady.astype(bool) & trig,
     }
     cols.update(_plan_columns(plan, trig, control_time))
-    cols.update(_outcome_columns("baseline", base, names))
-    cols.update(_outcome_columns("controller", ctrl, names))
-    # mjxfall.sim.validate's definitions (a caught fall is harmless), never for a diverged rollout.
-    ok = (cols["controller_status"] != "diverged") & (cols["baseline_status"] != "diverged")
-    cols["rescued"] = rescued.astype(bool) & ok
-    cols["harmed"] = harmed.astype(bool) & ok
+    cols.update(_outcome_columns("baseline", base, names, bodies))
+    cols.update(_outcome_columns("controller", ctrl, names, bodies))
+    cols["rescued"] = rescued.astype(bool)
+    cols["harmed"] = harmed.astype(bool)
     cols["prediction_error_deg"] = _deg(err)
+    cols["na_prediction_error_deg"] = _deg(na_err)
     return cols
 
 
-def oracle_rows(res, count: int, active: np.ndarray) -> dict:
+def oracle_rows(res, count: int) -> dict:
     """The oracle's columns (``mjxfall.sim.oracle.OracleResult``, host arrays)."""
+    from mjxfall.sim.oracle import rejection_label
+
     host = jax.tree.map(lambda a: np.asarray(a)[:count], res)
-    valid = np.asarray(host.candidate_valid, bool)
-    harmless = np.asarray(host.candidate_harmless, bool) & valid
+    simulated = np.asarray(host.simulated, bool)
     best = np.asarray(host.best, np.int32)
     has = best >= 0
+    rows = np.arange(len(best))
     target = np.asarray(host.best_step_target, np.float64)
+    status = np.asarray(host.status)
+    status_text = np.where(status >= 0, STATUS[np.clip(status, 0, len(STATUS) - 1)], "")
+    rejected = np.vectorize(rejection_label, otypes=[object])(host.rejected) if host.rejected.size else \
+        np.zeros(host.rejected.shape, object)
     return {
-        "oracle_n_valid": valid.sum(axis=1).astype(np.int32),
-        "oracle_n_safe": harmless.sum(axis=1).astype(np.int32),
-        "oracle_any_safe": np.asarray(host.any_safe, bool),
+        "oracle_n_simulated": simulated.sum(axis=1).astype(np.int32),
+        "oracle_n_planner_valid": np.asarray(host.planner_valid, bool).sum(axis=1).astype(np.int32),
+        "oracle_n_harmless": np.asarray(host.harmless, bool).sum(axis=1).astype(np.int32),
+        "oracle_any_harmless": np.asarray(host.any_harmless, bool),
+        "rescuable": np.asarray(host.rescuable, bool),
         "oracle_best_candidate": best,
         "oracle_best_strategy": np.where(has, LABELS[np.clip(np.asarray(host.best_strategy), 0, len(LABELS) - 1)], ""),
         "oracle_step_target_x_m": np.where(has, target[:, 0], np.nan),
         "oracle_step_target_y_m": np.where(has, target[:, 1], np.nan),
-        "oracle_best_safe": np.asarray(host.best_safe, bool),
-        "planner_choice_safe": np.asarray(host.planner_choice_safe, bool) & active,
-        "oracle_candidate_direction_deg": list(_deg(host.candidate_direction).astype(np.float32)),
-        "oracle_candidate_score": list(np.asarray(host.candidate_score, np.float32)),
-        "oracle_candidate_safe": list(harmless),
-        "oracle_candidate_hit": list(np.asarray(host.candidate_hit, bool) & valid),
+        "oracle_best_harmless": np.asarray(host.best_harmless, bool),
+        "oracle_best_rejected": np.where(has, rejected[rows, np.maximum(best, 0)], "").astype(str),
+        "planner_choice_harmless": np.asarray(host.planner_choice_harmless, bool),
+        "planner_regret": np.asarray(host.regret, bool),
+        "oracle_candidate_status": [list(map(str, r)) for r in status_text],
+        "oracle_candidate_direction_deg": list(_deg(host.direction).astype(np.float32)),
+        "oracle_candidate_score": list(np.asarray(host.score, np.float32)),
+        "oracle_candidate_harmless": list(np.asarray(host.harmless, bool)),
+        "oracle_candidate_hit": list(np.asarray(host.hit, bool)),
+        "oracle_candidate_rejected": [list(map(str, r)) for r in rejected],
     }
 
 
@@ -294,30 +342,25 @@ def compute_shard(config: ResolvedSweep, shard: Shard) -> pd.DataFrame:
         result = jax.block_until_ready(_plan_kernel(pushes, rows, ctx.params, planner))
         cols = plan_tier_rows(result, n)
     else:
-        from mjxfall.sim.validate import validate
+        from mjxfall.sim.controller import controller_for
+        from mjxfall.sim.oracle import oracle
+        from mjxfall.sim.validate import validate_variants
 
         batched = _place(jnp.broadcast_to(jnp.asarray(objects), (size,) + objects.shape))
         rollout_config = ctx.rollout_configs[shard.variant]
-        variants = config.data["grid"].get("controller_variants") or []
-        if variants:
-            from mjxfall.sim.validate import validate_variants
-
-            vals = validate_variants(ctx.mx, ctx.robot, pushes, batched, rollout_config, planner, ctx.params,
-                                     variants=tuple(variants))
-            vals = [jax.block_until_ready(vals[v]) for v in variants]
-        else:
-            vals = [jax.block_until_ready(validate(ctx.mx, ctx.robot, pushes, batched, rollout_config, planner,
-                                                   ctx.params))]
+        variants, as_column = controller_variants(config)
+        vals = validate_variants(ctx.mx, ctx.robot, pushes, batched, rollout_config, planner, ctx.params,
+                                 variants=tuple(variants))
         per_variant = []
-        for val in vals:
-            cols = validate_rows(val, n, names)
+        for name in variants:
+            val = jax.block_until_ready(vals[name])
+            cols = validate_rows(val, n, names, ctx.bodies)
             if config.tier == "oracle":
-                from mjxfall.sim.oracle import oracle
-
-                res = oracle(ctx.mx, ctx.robot, pushes, batched, val, rollout_config, planner)
-                cols.update(oracle_rows(res, n, cols["control_triggered"]))
+                res = oracle(ctx.mx, ctx.robot, pushes, batched, val, rollout_config, planner,
+                             None if name == "none" else controller_for(name, ctx.robot), robot_params=ctx.params)
+                cols.update(oracle_rows(res, n))
             per_variant.append(cols)
-        if variants:  # rows (push, variant), the variant fastest; push_id is the push's
+        if as_column:  # rows (push, variant), the variant fastest; push_id is the push's
             cols = {k: _interleave([c[k] for c in per_variant]) for k in per_variant[0]}
             cols["controller_variant"] = np.tile(np.asarray(variants, dtype=object), n)
             start_id = first_push_id(config, shard)
@@ -346,7 +389,7 @@ def _interleave(arrays: list):
 
 
 def extra_columns(config: ResolvedSweep) -> list:
-    if config.data["grid"].get("controller_variants") and config.tier != "plan":
+    if controller_variants(config)[1] and config.tier != "plan":
         return [store.Column("controller_variant", store.pa.string(), "",
                              "controller variant (mjxfall.sim.validate.CONTROLLER_VARIANTS): none, placement, "
                              "partial, all; rows (push_id, controller_variant)")]

@@ -19,8 +19,14 @@ A sweep file (see ``sweeps/quick.toml``) has four tables:
 ``[planner]``
   The planner settings of scene files (``mjxfall.sweep.config.PlannerSettings``).
 ``[rollout]``
-  MJX settings of the validate and oracle tiers: ``horizon_s``,
-  ``touchdown_margin_s``, ``max_inclination_deg``.
+  MJX settings of the validate and oracle tiers: ``horizon_s`` (a fall is
+  expected by then), ``max_time_s`` (the hard cap, default ``horizon_s +
+  1.5``: every rollout runs on to rest or to it), the rest test
+  ``rest_speed_mps``, ``rest_angular_speed_dps``, ``rest_time_s``, the
+  standing band ``standing_band`` and ``max_inclination_deg``.
+``[controller]``
+  ``variant``: ``placement`` | ``partial`` | ``all``, the controller of the
+  validate and oracle tiers (``grid.controller_variants`` runs an ablation instead).
 
 Relative paths are looked up next to the sweep file, then in the current
 folder, then in the project folder (where ``models/`` lives).
@@ -147,15 +153,49 @@ class GridTable(_Strict):
 
 
 def _controller_variants() -> tuple[str, ...]:
-    from mjxfall.sim.validate import CONTROLLER_VARIANTS
+    from mjxfall.sim.controller import CONTROLLER_VARIANTS
 
     return tuple(CONTROLLER_VARIANTS)
 
 
 class RolloutTable(_Strict):
+    """``[rollout]``: every MJX rollout runs to rest or to the cap ``max_time_s`` (DESIGN 3.9)."""
+
     horizon_s: Annotated[float, Field(gt=0, le=10)] = 2.0
-    touchdown_margin_s: Annotated[float, Field(ge=0, le=2)] = 0.3
+    max_time_s: Optional[Annotated[float, Field(gt=0, le=20)]] = None  # default horizon_s + 1.5
+    rest_speed_mps: Annotated[float, Field(gt=0, le=1)] = 0.02
+    rest_angular_speed_dps: Annotated[float, Field(gt=0, le=90)] = 5.0
+    rest_time_s: Annotated[float, Field(gt=0, le=2)] = 0.2
+    standing_band: Annotated[float, Field(gt=0, lt=1)] = 0.15
     max_inclination_deg: Annotated[float, Field(gt=0, lt=90)] = 60.0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_margin(cls, values):
+        if isinstance(values, dict) and "touchdown_margin_s" in values:
+            raise _FieldError(("rollout", "touchdown_margin_s"), "no longer used: rollouts run on to rest or to "
+                              "rollout.max_time_s (default horizon_s + 1.5 s); remove it")
+        return values
+
+    @model_validator(mode="after")
+    def _cap(self):
+        if self.max_time_s is not None and self.max_time_s < self.horizon_s + 0.5:
+            raise _FieldError(("rollout", "max_time_s"), f"must be at least horizon_s + 0.5 s = "
+                              f"{self.horizon_s + 0.5:g} s, so falls are seen to rest (got {self.max_time_s:g})")
+        return self
+
+    def resolved(self) -> dict:
+        out = self.model_dump()
+        if out["max_time_s"] is None:
+            out["max_time_s"] = round(self.horizon_s + 1.5, 9)
+        return out
+
+
+class ControllerTable(_Strict):
+    """``[controller]``: the controller variant of the validate and oracle tiers (``grid.controller_variants``
+    overrides it with an ablation)."""
+
+    variant: Literal["placement", "partial", "all"] = "placement"
 
 
 class SweepFile(_Strict):
@@ -163,6 +203,7 @@ class SweepFile(_Strict):
     grid: GridTable = Field(default_factory=GridTable)
     planner: PlannerSettings = Field(default_factory=PlannerSettings)
     rollout: RolloutTable = Field(default_factory=RolloutTable)
+    controller: ControllerTable = Field(default_factory=ControllerTable)
 
 
 # --------------------------------------------------------------------------
@@ -368,7 +409,8 @@ def load_sweep(path: str | pathlib.Path, tier: Optional[str] = None) -> Resolved
         "models": models,
         "scenes": scenes,
         "planner_variants": variants,
-        "rollout": spec.rollout.model_dump(),
+        "rollout": spec.rollout.resolved(),
+        "controller": spec.controller.model_dump(),
     }
     n = (len(data["grid"]["directions_deg"]) * len(data["grid"]["forces_n"]) * len(data["grid"]["durations_s"])
          * max(1, len(heights)) * len(models) * len(scenes) * len(variants))

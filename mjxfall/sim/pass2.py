@@ -1,0 +1,300 @@
+"""MJX pass 2: the plan executed from the latched control-trigger state (DESIGN 2, 3.6-3.9).
+
+``pass2`` restarts every environment at its latched state
+(``rollout.Latched``, rebuilt with ``rollout.restart_data``) and runs the fall
+controller (``mjxfall.sim.controller.control``: foot placement, optional
+inertia shaping, motors off past the maximum inclination) in one jitted
+``lax.scan`` of MJX steps vmapped over environments, with the monitor of
+pass 1 (``outcomes.monitor_step``) continued from ``latched.monitor``: the
+rollout runs on to rest or the cap, hits checked every step.
+
+``t_exec = k * dt`` since the control trigger is the controller's clock;
+the controller sees the data of ``rollout.controlled_step`` (current
+kinematics). No Action keeps the locked targets bit for bit, so it
+reproduces pass 1. Environments without a control trigger are not simulated
+(done from the start) and keep pass 1's outcome.
+"""
+
+from __future__ import annotations
+
+from typing import Optional, Union
+
+import jax
+import jax.numpy as jnp
+from mujoco import mjx
+
+from mjxfall import _struct
+from mjxfall.kernels.planner import Plan
+from mjxfall.kernels.push import Push
+from mjxfall.kernels.robot_params import RobotParams
+from mjxfall.sim import controller as ctl
+from mjxfall.sim import execution as ex
+from mjxfall.sim import mjx_state, outcomes, rollout
+from mjxfall.sim import shaping as sh
+from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
+from mjxfall.sim.rollout import Pass1Result, RolloutConfig
+
+
+@_struct.dataclass
+class Pass2Result:
+    """Pass 2 (the controller) of a batch; every field has a leading batch axis B.
+
+    Attributes:
+      outcome: the controller's Outcome (pass 1's where no control trigger).
+      executed: bool, pass 2 ran (the control trigger fired).
+      plan: the ExecutionPlan executed.
+      motors_off: bool, the motors were off at the end.
+      motors_off_time: s when they went off (NaN if never; the latched time
+        if they were already off at the control trigger).
+      max_ctrl_after_off: max |ctrl| over the steps with the motors off
+        (0 if never off); must be exactly 0.
+      swing_max_height: m, highest centre of the moving sole above the floor
+        from the control trigger to the end of execution (``t_end``) (the
+        right sole for No Action; NaN where not executed).
+      landing_pos: (B, 3) world position of the moving sole centre at
+        ``t_end`` after the control trigger (landing for a step, the top of
+        a lift), m; NaN if the run was frozen before.
+      stance_drift: m, x-y drift of the other sole from the start to ``t_end``.
+      done_executing: bool, execution reached ``t_end`` while simulated.
+      final_qpos: (B, nq), final_time: (B,) s.
+      shaping: the shaper's final ``ShapingState``, None without a shaper.
+      qpos_path: (B, F, nq) ``qpos`` every ``config.record_every`` steps from
+        the control trigger when ``config.record_qpos``, else None.
+    """
+
+    outcome: Outcome
+    executed: jax.Array
+    plan: ex.ExecutionPlan
+    motors_off: jax.Array
+    motors_off_time: jax.Array
+    max_ctrl_after_off: jax.Array
+    swing_max_height: jax.Array
+    landing_pos: jax.Array
+    stance_drift: jax.Array
+    done_executing: jax.Array
+    final_qpos: jax.Array
+    final_time: jax.Array
+    shaping: Optional[object] = None
+    qpos_path: Optional[jax.Array] = None
+
+
+@_struct.dataclass
+class _Carry:
+    dx: mjx.Data
+    cs: ctl.ControlState
+    mon: Monitor
+    done: jax.Array
+    motors_off_time: jax.Array
+    max_ctrl_off: jax.Array
+    swing_max: jax.Array
+    landing: jax.Array
+    drift: jax.Array
+    reached_end: jax.Array
+
+
+def _env_pass2(m, push: Push, objects, latched, eplan: ex.ExecutionPlan, desired, com_at_control, start_done,
+               context, robot, tables: GeomTables, config: RolloutConfig, controller: ctl.Controller):
+    """Pass 2 of one environment from its latched state; returns (final carry, Outcome, recorded path)."""
+    dt = float(robot.mj_model.opt.timestep)
+    floor_z = float(robot.floor_z)
+    objects = jnp.asarray(objects, jnp.float32)
+    dx = rollout.restart_data(m, latched)
+    dtype = dx.qpos.dtype
+    t0 = jnp.asarray(latched.time, dtype)
+    cs = ctl.init_control(m, robot, mjx.fwd_position(m, dx), eplan, latched.controller.q_lock,
+                          latched.controller.motors_off, controller, context)
+    nan = jnp.full((), jnp.nan, dtype)
+    carry = _Carry(
+        dx=dx,
+        cs=cs,
+        mon=latched.monitor,
+        done=start_done,
+        motors_off_time=jnp.where(cs.motors_off, t0, nan),
+        max_ctrl_off=jnp.zeros((), dtype),
+        swing_max=jnp.full((), -jnp.inf, dtype),
+        landing=jnp.full((3,), jnp.nan, dtype),
+        drift=nan,
+        reached_end=jnp.zeros((), bool),
+    )
+
+    def body(c: _Carry, k):
+        dx0 = c.dx
+        t = dx0.time
+        t_exec = k.astype(dtype) * dt  # = t - t0 while active (frozen envs are masked)
+
+        def step_control(dk):
+            ctrl, cs_new = ctl.control(m, dk, c.cs, t_exec, desired, context, robot, config, controller, dt)
+            return ctrl, rollout.push_wrench(dk, robot, push, floor_z, dt), (cs_new, ctrl, dk)
+
+        dx1, (cs_new, ctrl, dk) = rollout.controlled_step(m, dx0, step_control)
+        active = ~c.done
+        mon, advance, finished = outcomes.monitor_step(m, dk, dx1, c.mon, active, robot, tables, objects, config,
+                                                       push.duration)
+
+        # Execution records (of the state the controller saw, time t = t0 + t_exec).
+        es = c.cs.execution
+        centres, _ = mjx_state.sole_frames(dk, robot)
+        swing_c = centres[es.swing]
+        stance_c = centres[1 - es.swing]
+        in_exec = active & (t_exec <= es.t_end + 0.5 * dt)
+        swing_max = jnp.where(in_exec, jnp.maximum(c.swing_max, swing_c[2] - floor_z), c.swing_max)
+        at_end = active & (jnp.abs(t_exec - es.t_end) < 0.5 * dt)
+        landing = jnp.where(at_end, swing_c, c.landing)
+        drift = jnp.where(at_end, jnp.linalg.norm(stance_c[:2] - es.stance_start[:2]), c.drift)
+        off = cs_new.motors_off
+        off_now = active & off & ~c.cs.motors_off
+        motors_off_time = jnp.where(off_now, t, c.motors_off_time)
+        max_ctrl_off = jnp.where(active & off, jnp.maximum(c.max_ctrl_off, jnp.max(jnp.abs(ctrl))), c.max_ctrl_off)
+
+        new = _Carry(
+            dx=rollout._keep_state(advance, dx1, dx0),
+            cs=rollout._select(active, cs_new, c.cs),
+            mon=mon,
+            done=c.done | finished,
+            motors_off_time=motors_off_time,
+            max_ctrl_off=max_ctrl_off,
+            swing_max=swing_max,
+            landing=landing,
+            drift=drift,
+            reached_end=c.reached_end | at_end,
+        )
+        return new, rollout._record(config, None, dx0, k)
+
+    final, path = jax.lax.scan(body, carry, jnp.arange(config.n_steps))
+    outcome = outcomes.finish_outcome(final.mon, com_at_control, ~start_done, jnp.ones((), bool))
+    return final, outcome, path
+
+
+def _pass2_run(m, pushes, objects, latched, eplans, desired, com_at_control, start_done, contexts, robot, tables,
+               config, controller):
+    def one(push, objs, lat, ep, des, com, sd, cx):
+        return _env_pass2(m, push, objs, lat, ep, des, com, sd, cx, robot, tables, config, controller)
+
+    return jax.vmap(one)(pushes, objects, latched, eplans, desired, com_at_control, start_done, contexts)
+
+
+_pass2_jit = jax.jit(_pass2_run, static_argnames=("robot", "tables"))
+
+
+def _strong(tree):
+    """The same arrays without weak types, so that results fresh from a jit and arrays
+    round-tripped through NumPy hit the same compiled program."""
+    return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), tree)
+
+
+def execution_plans(plans: Plan, robot, lift_height=ex.DEFAULT_LIFT_HEIGHT) -> ex.ExecutionPlan:
+    """Batched ``execution_plan_from`` (the step target is already world x-y)."""
+    return jax.vmap(lambda p: ex.execution_plan_from(p, robot, lift_height))(plans)
+
+
+def _f32_plan(eplans: ex.ExecutionPlan) -> ex.ExecutionPlan:
+    eplans = jax.tree.map(jnp.asarray, eplans)
+    return eplans.replace(
+        strategy=eplans.strategy.astype(jnp.int32),
+        step_target=eplans.step_target.astype(jnp.float32),
+        step_duration=eplans.step_duration.astype(jnp.float32),
+        lift_time=eplans.lift_time.astype(jnp.float32),
+        landing_time=eplans.landing_time.astype(jnp.float32),
+        lift_height=eplans.lift_height.astype(jnp.float32),
+    )
+
+
+def shaping_contexts(objects, com_at_control, partial, robot_params: RobotParams, reach_factor) -> sh.ShapingContext:
+    """Batched ``shaping.make_shaping_context``: the safe regions of every env, once.
+
+    Args:
+      objects: (B, N, 4) world rows. com_at_control: (B, 3) m.
+      partial: (B,) bool, the plans' partial-shaping flags.
+      robot_params: RobotParams. reach_factor: the planner's.
+    """
+    return _contexts_jit(jnp.asarray(objects, jnp.float32), jnp.asarray(com_at_control, jnp.float32),
+                         jnp.asarray(partial, bool), robot_params, jnp.asarray(reach_factor, jnp.float32))
+
+
+@jax.jit
+def _contexts_jit(objects, com, partial, robot_params, reach):
+    return jax.vmap(sh.make_shaping_context, in_axes=(0, 0, 0, None, None))(objects, com, partial, robot_params, reach)
+
+
+def pass2(
+    mjx_model: mjx.Model,
+    robot,
+    pushes: Push,
+    objects,
+    p1: Pass1Result,
+    plans: Union[Plan, ex.ExecutionPlan],
+    config: RolloutConfig,
+    controller: Optional[ctl.Controller] = None,
+    *,
+    tables: Optional[GeomTables] = None,
+    robot_params: Optional[RobotParams] = None,
+    desired_direction=None,
+) -> Pass2Result:
+    """Pass 2 of a batch: execute the plans from the latched control-trigger states.
+
+    Args:
+      mjx_model, robot, pushes, objects, config: as ``rollout.pass1`` (the
+        same ones as for ``p1``).
+      p1: the pass-1 result.
+      plans: a batched planner ``Plan`` (converted with
+        ``execution_plan_from``) or a batched ``ExecutionPlan`` (hand-built:
+        no desired direction, so no partial shaping).
+      controller: the Controller (default placement only).
+      tables: GeomTables (default ``outcomes.geom_tables(robot)``).
+      robot_params: RobotParams for the shaping contexts' safe regions
+        (default ``robot.planner_params()``); the reach factor is
+        ``config.planner.reach_factor``.
+      desired_direction: (B,) rad, overrides the plan's desired direction.
+
+    Returns:
+      Pass2Result (batch axis B). Compiled once per (robot, B, N, static
+      config, shaper); a Plan and an ExecutionPlan share the compiled program.
+    """
+    tables = outcomes.geom_tables(robot) if tables is None else tables
+    controller = ctl.controller_for("placement", robot) if controller is None else controller
+    batch = rollout._batch_size(pushes)
+    objects = rollout._broadcast_objects(objects, batch)
+    if isinstance(plans, Plan):
+        eplans = execution_plans(plans, robot)
+        desired = plans.desired_direction
+        partial = plans.partial_shaping
+    else:
+        eplans = plans
+        desired = jnp.full((batch,), jnp.nan, jnp.float32)
+        partial = jnp.zeros((batch,), bool)
+    if desired_direction is not None:
+        desired = desired_direction
+        partial = jnp.isfinite(jnp.asarray(desired))
+    desired = jnp.asarray(desired, jnp.float32)
+    executed = jnp.asarray(p1.control_triggered, bool)
+    contexts = None
+    if controller.shaper is not None:
+        rp = robot.planner_params() if robot_params is None else robot_params
+        contexts = shaping_contexts(objects, p1.com_at_control, partial, rp, config.planner.reach_factor)
+    args = _strong((pushes, objects, p1.latched, _f32_plan(eplans), desired, jnp.asarray(p1.com_at_control),
+                    ~executed, contexts))
+    final, outcome, path = _pass2_jit(mjx_model, *args, robot=robot, tables=tables, config=config,
+                                      controller=_strong(controller))
+    outcome = jax.tree.map(
+        lambda new, old: jnp.where(executed.reshape(executed.shape + (1,) * (new.ndim - 1)), new, old), outcome,
+        p1.outcome,
+    )
+    return Pass2Result(
+        outcome=outcome,
+        executed=executed,
+        plan=eplans,
+        motors_off=final.cs.motors_off,
+        motors_off_time=final.motors_off_time,
+        max_ctrl_after_off=final.max_ctrl_off,
+        swing_max_height=jnp.where(executed, final.swing_max, jnp.nan),
+        landing_pos=final.landing,
+        stance_drift=final.drift,
+        done_executing=final.reached_end,
+        final_qpos=final.dx.qpos,
+        final_time=final.dx.time,
+        shaping=final.cs.shaping,
+        qpos_path=rollout.recorded_qpos(path, config),
+    )
+
+
+__all__ = ["Pass2Result", "execution_plans", "pass2", "shaping_contexts"]
