@@ -77,7 +77,6 @@ def replay_push(config: ResolvedSweep, push_id: int, variant: Optional[str] = No
     Raises:
       ReplayError: the push is not in the sweep, or the tier is not simulated.
     """
-    from mjxfall.sim import rollout
     from mjxfall.sim.outcomes import STATUS_LABELS
     from mjxfall.sim.validate import validate_variants
     from mjxfall.sweep import runner
