@@ -34,6 +34,7 @@ from mujoco import mjx
 from mjxfall.kernels.strategies import Strategy, allowable_step
 from mjxfall.robot import RobotModel, load_robot, nominal_data
 from mjxfall.sim import execution as ex
+from mjxfall.sim import mjx_state
 from mjxfall.sim.pd import pd_ctrl
 
 
@@ -96,7 +97,7 @@ def simulate(robot):
             d, st = carry
             q, qd, st, done = ex.execution_targets(robot, mx, d, plan, st, k * DT)
             d = mjx.step(mx, d.replace(ctrl=pd_ctrl(robot, d.qpos, d.qvel, q, qd)))
-            centres, axes = ex.sole_frames(robot, d)
+            centres, axes = mjx_state.sole_frames(d, robot)
             finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
             return (d, st), dict(soles=centres, up=axes[:, 2, 2], q=q, qd=qd, done=done, finite=finite)
 
@@ -145,7 +146,7 @@ def test_foot_jacobian_from_mjx_state_matches_mujoco_c(robot):
         mujoco.mj_forward(m, d)
         dx = mjx.put_data(m, d)
         centres_c, axes_c = robot.sole_frames(d)
-        centres, axes = ex.sole_frames(robot, dx)
+        centres, axes = mjx_state.sole_frames(dx, robot)
         np.testing.assert_allclose(np.asarray(centres), centres_c, atol=1e-5)
         np.testing.assert_allclose(np.asarray(axes), axes_c, atol=1e-5)
         jac = np.asarray(ex.relative_foot_jacobian(robot, dx))
@@ -163,7 +164,7 @@ def test_relative_reference_starts_measured_and_ends_at_target_offset(robot, nom
     target = TARGET_RIGHT if strategy == Strategy.STEP_RIGHT else TARGET_LEFT
     plan = ex.make_execution_plan(strategy, target, STEP_DURATION, lift_height=LIFT_HEIGHT)
     st = ex.init_execution(robot, nominal_mjx, plan, robot.nominal_joints)
-    centres = np.asarray(ex.sole_centres(robot, nominal_mjx), dtype=np.float64)
+    centres = np.asarray(mjx_state.sole_frames(nominal_mjx, robot)[0], dtype=np.float64)
     rel = jax.jit(ex.relative_reference)
     r0, v0 = (np.asarray(a) for a in rel(st, 0.0))
     np.testing.assert_allclose(r0, centres[1] - centres[0], atol=1e-6)
@@ -188,7 +189,7 @@ def test_relative_reference_starts_measured_and_ends_at_target_offset(robot, nom
 
 
 def test_lift_and_no_action_references(robot, nominal_mjx):
-    centres = np.asarray(ex.sole_centres(robot, nominal_mjx), dtype=np.float64)
+    centres = np.asarray(mjx_state.sole_frames(nominal_mjx, robot)[0], dtype=np.float64)
     for strategy, sign in ((Strategy.LIFT_LEFT, -1.0), (Strategy.LIFT_RIGHT, 1.0)):
         plan = ex.make_execution_plan(strategy, lift_time=LIFT_TIME, lift_height=LIFT_HEIGHT)
         st = ex.init_execution(robot, nominal_mjx, plan, robot.nominal_joints)

@@ -98,6 +98,7 @@ import numpy as np
 
 from mjxfall import _struct
 from mjxfall.kernels.strategies import Strategy, damped_pinv
+from mjxfall.sim import mjx_state
 
 #: Correction gain K on the swing-sole position error, 1/s (time constant 50 ms).
 DEFAULT_GAIN = 20.0
@@ -252,21 +253,6 @@ class ExecutionState:
 # Kinematics from the MJX state (static index arrays from the robot model)
 
 
-def sole_frames(robot, mjx_data) -> tuple[jax.Array, jax.Array]:
-    """World sole centres (2, 3) m and sole axes (2, 3, 3) (columns), [left, right]."""
-    b = np.asarray(robot.foot_bodies)
-    rot = mjx_data.xmat[b]  # (2, 3, 3)
-    dtype = mjx_data.xpos.dtype
-    centres = mjx_data.xpos[b] + jnp.einsum("kij,kj->ki", rot, jnp.asarray(robot.sole_pos, dtype))
-    axes = jnp.einsum("kij,kjl->kil", rot, jnp.asarray(robot.sole_rot, dtype))
-    return centres, axes
-
-
-def sole_centres(robot, mjx_data) -> jax.Array:
-    """World sole centres [left, right], (2, 3) m."""
-    return sole_frames(robot, mjx_data)[0]
-
-
 def leg_sole_jacobians(robot, mjx_data, centres) -> tuple[jax.Array, jax.Array]:
     """Each sole's translation and rotation Jacobians w.r.t. its own leg joints.
 
@@ -298,7 +284,7 @@ def relative_foot_jacobian(robot, mjx_data, centres=None) -> jax.Array:
     ``RobotModel.foot_jacobian`` (MuJoCo C) gives them.
     """
     if centres is None:
-        centres = sole_centres(robot, mjx_data)
+        centres = mjx_state.sole_frames(mjx_data, robot)[0]
     jacp, _ = leg_sole_jacobians(robot, mjx_data, centres)
     return jnp.concatenate([-jacp[0], jacp[1]], axis=1)
 
@@ -410,7 +396,7 @@ def init_execution(robot, mjx_data, plan: ExecutionPlan, locked_q, move_overlap=
     swing = jnp.where(moves_left, 0, 1).astype(jnp.int32)
     sign = jnp.where(is_step | is_lift, jnp.where(moves_left, -1.0, 1.0), 0.0).astype(dtype)
 
-    centres, axes = sole_frames(robot, mjx_data)
+    centres, axes = mjx_state.sole_frames(mjx_data, robot)
     start = centres[swing]
     stance = centres[1 - swing]
     f = lambda x: jnp.asarray(x, dtype)  # noqa: E731
@@ -519,7 +505,7 @@ def placement_velocity(
     dtype = state.q_target.dtype
     n_leg = robot.n_leg
     legs = np.asarray(robot.leg_joints)
-    centres, axes = sole_frames(robot, mjx_data)
+    centres, axes = mjx_state.sole_frames(mjx_data, robot)
     jacp, jacr = leg_sole_jacobians(robot, mjx_data, centres)
     j_pos = jnp.concatenate([-jacp[0], jacp[1]], axis=1)  # J_RL
     j_rot = jnp.concatenate([-jacr[0], jacr[1]], axis=1)  # d(w_R - w_L)/d(qd_legs)
@@ -655,7 +641,5 @@ __all__ = [
     "placement_velocity",
     "relative_foot_jacobian",
     "relative_reference",
-    "sole_centres",
-    "sole_frames",
     "swing_reference",
 ]
