@@ -336,6 +336,7 @@ class Fall:
     direction: float
     time: float
     falls: bool
+    recovered: bool  # the capture point came inside the polygon: the fall is caught
     final_pos: np.ndarray
     final_vel: np.ndarray
     path_pos: np.ndarray  # (n_steps + 1, 3); rows after the stop repeat the final state
@@ -364,6 +365,7 @@ def predict_fall(com_pos, com_vel, polygon, mask, touchdown_height, dt, n_steps)
     pos, vel = com_pos, com_vel
     time = dtype.type(0)
     fell = done = bool(com_pos[2] <= touchdown_height)
+    caught = False
     locked = None  # the hinge, once the body tips about an edge
     path_pos = [pos]
     path_vel = [vel]
@@ -379,6 +381,7 @@ def predict_fall(com_pos, com_vel, polygon, mask, touchdown_height, dt, n_steps)
         h = np.clip(end_time - start, 0, dtype.type(dt))
         h = h if h > MIN_STEP_FRACTION * dt else dtype.type(0)
         if recovered or not h > 0:
+            caught = bool(recovered and h > 0)
             break  # frozen: recovered, or out of time
         vel_start = project_velocity(pos, vel, mode)
         arm_length = norm(arm_of(pos, mode))
@@ -402,7 +405,7 @@ def predict_fall(com_pos, com_vel, polygon, mask, touchdown_height, dt, n_steps)
         path_vel.append(vel)
     delta = pos[:2] - com_pos[:2]
     direction = wrap_angle(np.arctan2(delta[1], delta[0])) if np.dot(delta, delta) > 0 else dtype.type(0)
-    return Fall(direction, time, fell, pos, vel, np.array(path_pos), np.array(path_vel), steps)
+    return Fall(direction, time, fell, caught, pos, vel, np.array(path_pos), np.array(path_vel), steps)
 
 
 def state_at(path_pos, path_vel, time, dt):
@@ -606,6 +609,7 @@ def plan_fall(com_pos, com_vel, centers, yaws, contact, objects, steady, robot, 
     direction = np.full(n, np.nan)
     time = np.full(n, np.nan)
     falls = np.zeros(n, bool)
+    caught = np.zeros(n, bool)
     score = np.full(n, np.inf)
     valid = np.array([r[2] for r in rows], bool)
     complete = np.array([r[3] for r in rows], bool)
@@ -620,9 +624,10 @@ def plan_fall(com_pos, com_vel, centers, yaws, contact, objects, steady, robot, 
         direction[i] = 0.0 if at_origin else wrap_angle(math.atan2(delta[1], delta[0]))
         time[i] = float(sw) + float(fall.time)
         falls[i] = fall.falls
+        caught[i] = fall.recovered
         raw = score_direction(direction[i], regions, w1)
-        # A candidate that never lands (the step or lift catches the fall) scores 0.
-        s = raw if fall.falls else (0.0 if math.isfinite(raw) else raw)
+        # A caught fall (the capture point back inside the polygon) scores 0; one not yet landed is scored.
+        s = 0.0 if fall.recovered and math.isfinite(raw) else raw
         score[i] = s if ok else math.inf
 
     unavoidable = not regions
@@ -660,6 +665,7 @@ def plan_fall(com_pos, com_vel, centers, yaws, contact, objects, steady, robot, 
         candidate_direction=direction,
         candidate_time=time,
         candidate_falls=falls,
+        candidate_caught=caught,
         candidate_switch_time=switch,
         candidate_score=score,
         pendulum_steps=n_pendulum_steps,

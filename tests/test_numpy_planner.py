@@ -111,6 +111,7 @@ def test_numpy_loop_equals_kernel(kernel_out, dtype):
         np.testing.assert_array_equal(r["candidate_valid"], cand.valid[i], err_msg=where)
         np.testing.assert_array_equal(r["candidate_complete"], cand.complete[i], err_msg=where)
         np.testing.assert_array_equal(r["candidate_falls"], cand.falls[i], err_msg=where)
+        np.testing.assert_array_equal(r["candidate_caught"], cand.caught[i], err_msg=where)
         np.testing.assert_array_equal(r["candidate_strategy"], cand.strategy[i], err_msg=where)
         assert r["chosen"] == int(plan.chosen[i]) and r["strategy"] == int(plan.strategy[i]), where
         both = r["candidate_falls"] & cand.falls[i]

@@ -346,3 +346,37 @@ def test_jit_equals_no_jit_on_a_small_candidate_grid(mild):
     np.testing.assert_allclose(eager.candidates.direction, jitted.candidates.direction, atol=1e-5)
     np.testing.assert_allclose(eager.candidates.score, jitted.candidates.score, rtol=1e-5, atol=1e-5)
     assert int(eager.chosen) == int(jitted.chosen)
+
+
+def test_a_fall_still_going_at_the_horizon_is_not_scored_as_caught(hard):
+    """A step whose pendulum has not landed when the planner's horizon ends is scored on the direction it was
+    falling in, not 0: only a capture point back inside the polygon (a caught fall) scores 0."""
+    from mjxfall.kernels.planner import make_planner_config
+    from mjxfall.kernels.scoring import score_directions
+    from mjxfall.kernels.geometry import safe_fall_regions
+
+    trig, _ = hard
+    short = make_planner_config(horizon=0.6)  # shorter than the fall (about 0.9 s): steps land, the fall goes on
+    objects = objects_at(np.asarray(trig.state.com_pos[:2]), [(0.0, 1.0, 0.3), (60.0, 1.0, 0.3), (-60.0, 1.0, 0.3)])
+    plan = host(jax.jit(lambda s, o, st: plan_fall(s, o, st, ROBOT, short))(trig.state, objects, trig.steady))
+    c = plan.candidates
+    going = c.valid & ~c.falls
+    steps = c.strategy >= Strategy.STEP_LEFT
+    assert (going & steps).sum() >= 3 and not c.caught[going].any()  # still falling at 0.6 s, not caught
+    relative = np.asarray(objects).copy()
+    relative[:, :2] -= np.asarray(trig.state.com_pos[:2])
+    regions = safe_fall_regions(jnp.asarray(relative), ROBOT.robot_radius, ROBOT.height, short.reach_factor)
+    raw = np.asarray(score_directions(jnp.asarray(c.direction), regions, short.w1))
+    np.testing.assert_allclose(c.score[going], raw[going], atol=1e-5)
+    assert (c.score[going] > 0.0).any()
+
+
+def test_a_caught_fall_scores_zero(mild):
+    """Under the mild push some lift or step brings the capture point back inside the polygon: caught, score 0."""
+    _, free = mild
+    c = free.candidates
+    caught = c.valid & c.caught
+    assert caught.any() and not c.falls[caught].any()
+    np.testing.assert_array_equal(c.score[caught], 0.0)
+    # Caught is the pendulum's recovery, never a fall.
+    assert not (c.caught & c.falls).any()

@@ -88,6 +88,11 @@ class FallPrediction:
       time: time of touchdown, s; without touchdown, the time integrated until
         the integration stopped (0 when the robot does not fall at all).
       falls: bool, the CoM reached the touchdown height.
+      recovered: bool, the integration stopped because the capture point came
+        inside the polygon by more than ``no_fall_margin`` (at the start or
+        mid-way): the fall is caught. False when the robot fell, and when
+        the horizon (or ``max_time``) ended the integration first: a fall
+        that has not landed yet is not a caught one.
       final_pos: (3,) CoM position at the end (at touchdown, if reached), m.
       final_vel: (3,) CoM velocity at the end, m/s.
       path_pos: (n_steps + 1, 3) CoM position after each step (row 0 is the
@@ -102,6 +107,7 @@ class FallPrediction:
     direction: jax.Array
     time: jax.Array
     falls: jax.Array
+    recovered: jax.Array
     final_pos: jax.Array
     final_vel: jax.Array
     path_pos: jax.Array
@@ -410,7 +416,7 @@ def predict_fall(
         return mode, near.signed_distance < -no_fall_margin, near
 
     def step(carry, schedule):
-        p, v, time, done, fell, locked = carry
+        p, v, time, done, fell, caught, locked = carry
         start, h = schedule
         one = 1 + 0 * p[2]  # for _materialize: traced, and shaped like the state
         found, recovered, near = choose_mode(p, v, one)
@@ -440,8 +446,9 @@ def predict_fall(
         v = tuple(jnp.where(advance, e[1], vi) for e, vi in zip(ends, v))
         time = jnp.where(advance, start + fraction * h, time)
         fell = fell | (advance & landed)
+        caught = caught | (~done & recovered & (h > 0))
         done = done | ~advance | landed
-        return (p, v, time, done, fell, locked), (p, v)
+        return (p, v, time, done, fell, caught, locked), (p, v)
 
     p0 = (com_pos[0], com_pos[1], com_pos[2])
     v0 = (com_vel[0], com_vel[1], com_vel[2])
@@ -449,18 +456,19 @@ def predict_fall(
     landed_at_start = com_pos[2] <= touchdown_height
     zero = jnp.zeros((), dtype)
     unlocked = _Mode(zero, zero, zero, zero, jnp.asarray(False))
-    carry = (p0, v0, zero, landed_at_start, landed_at_start, unlocked)
+    carry = (p0, v0, zero, landed_at_start, landed_at_start, jnp.asarray(False), unlocked)
     # Step starts from the index, not a running sum, and no sliver steps from
     # roundoff at a max_time that is a multiple of dt.
     starts = jnp.arange(n_steps).astype(dtype) * dt
     sizes = jnp.clip(end_time - starts, 0, dt)
     sizes = jnp.where(sizes > _MIN_STEP_FRACTION * dt, sizes, 0)
-    (p, v, time, _, falls, _), (path_p, path_v) = jax.lax.scan(step, carry, (starts, sizes))
+    (p, v, time, _, falls, recovered, _), (path_p, path_v) = jax.lax.scan(step, carry, (starts, sizes))
     final_pos = jnp.stack(p)
     return FallPrediction(
         direction=_safe_angle(final_pos[:2] - com_pos[:2]),
         time=time,
         falls=falls,
+        recovered=recovered,
         final_pos=final_pos,
         final_vel=jnp.stack(v),
         path_pos=jnp.concatenate([com_pos[None], jnp.stack(path_p, axis=-1)]),

@@ -145,6 +145,8 @@ class Candidates:
       direction: (C,) predicted fall direction, rad in [-pi, pi).
       time: (C,) predicted time to touchdown from the control trigger, s.
       falls: (C,) bool: the pendulum reaches touchdown height.
+      caught: (C,) bool: the pendulum recovers (its capture point comes
+        inside the polygon after the lift or step): the fall is caught.
       switch_time: (C,) when the polygon changes (lift or landing), s; 0 for NA.
       score: (C,) fall score; +inf where invalid.
     """
@@ -156,6 +158,7 @@ class Candidates:
     direction: jax.Array
     time: jax.Array
     falls: jax.Array
+    caught: jax.Array
     switch_time: jax.Array
     score: jax.Array
 
@@ -308,6 +311,7 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
     )
     final = jnp.concatenate([na.final_pos[None], second.final_pos])
     falls = jnp.concatenate([na.falls[None], second.falls])
+    caught = jnp.concatenate([na.recovered[None], second.recovered])
     switch = jnp.concatenate(
         [jnp.zeros(1, dtype), jnp.full(2, robot.lift_time, dtype), durations.reshape(n_step).astype(dtype)]
     )
@@ -323,6 +327,7 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
         direction=direction,
         time=time,
         falls=falls,
+        caught=caught,
         switch_time=switch,
         score=jnp.full(direction.shape, jnp.inf, dtype),
     )
@@ -340,8 +345,11 @@ def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: Pl
     4. If that is unsafe, set partial inertia shaping towards the bisector of
        the safe region nearest its predicted direction.
 
-    A candidate under which the pendulum never reaches touchdown height (the
-    step or lift catches the fall) scores 0: not falling is the safest fall.
+    A candidate whose fall is caught (the pendulum's capture point comes
+    inside the polygon after the lift or step) scores 0: not falling is the
+    safest fall. One whose pendulum has merely not landed within the
+    planner's horizon is scored on the direction it was falling in: a fall
+    that is still going is not a caught one.
 
     Args:
       state: the robot at the control trigger (ground frame).
@@ -358,7 +366,7 @@ def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: Pl
     regions = safe_fall_regions(relative, robot.robot_radius, robot.height, config.reach_factor)
     cands = evaluate_candidates(state, robot, config)
     raw = score_directions(cands.direction, regions, config.w1)
-    score = jnp.where(cands.falls, raw, jnp.where(jnp.isfinite(raw), 0.0, raw))
+    score = jnp.where(cands.caught & jnp.isfinite(raw), 0.0, raw)
     score = jnp.where(cands.valid, score, jnp.inf)
     cands = cands.replace(score=score)
 
