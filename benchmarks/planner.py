@@ -30,10 +30,9 @@ Method:
   (``predict_fall`` on as many (state, polygon) pairs as the planner solves)
   and counts the NumPy loop's pendulum steps, to show where the time goes.
 
-The script imports neither ``mjxfall.robot`` nor ``mjxfall.sweep`` (they need
-mujoco and pydantic): the scene TOML is read with ``tomllib`` and the
-ASIMO-like robot numbers are copied below (``tests/test_numpy_planner.py``
-checks they equal ``mjxfall.robot.asimo_like_params()``).
+The script needs neither mujoco nor pydantic: the scene TOML is read with
+``tomllib`` and the ASIMO-like robot comes from ``mjxfall.robot.asimo_like``
+(which imports neither; ``tests/test_numpy_planner.py`` checks both).
 
 Run from the repository root:
 
@@ -68,54 +67,14 @@ from mjxfall.kernels.pendulum import predict_fall  # noqa: E402
 from mjxfall.kernels.planner import PLANNER_DEFAULTS, make_planner_config  # noqa: E402
 from mjxfall.kernels.push import Push, plan_push  # noqa: E402
 from mjxfall.kernels.robot_params import RobotParams  # noqa: E402
+from mjxfall.robot.asimo_like import asimo_like_params  # noqa: E402
 from mjxfall.kernels.support import support_polygon  # noqa: E402
 
 DEFAULT_SCENE = ROOT / "sweeps" / "figure1_scene.toml"
 
-# ---------------------------------------------------------------------------
-# The ASIMO-like robot, copied from mjxfall.robot (asimo_like_params and
-# _default_foot_jacobian) so that the benchmark needs neither mujoco nor
-# pydantic. tests/test_numpy_planner.py asserts these equal the original.
-
-_LEG_LENGTH = 0.60  # m, hip to sole
-_SHANK_LENGTH = 0.30  # m, knee to sole
-
-
-def _default_foot_jacobian() -> np.ndarray:
-    """J_RL (3, 12): copy of ``mjxfall.robot._default_foot_jacobian``."""
-    right = np.zeros((3, 6))
-    right[:, 0] = [0.0, 0.02, 0.0]  # hip yaw
-    right[:, 1] = [0.0, _LEG_LENGTH, 0.0]  # hip roll
-    right[:, 2] = [_LEG_LENGTH, 0.0, 0.02]  # hip pitch
-    right[:, 3] = [_SHANK_LENGTH, 0.0, -0.07]  # knee
-    right[:, 4] = [0.10, 0.0, 0.02]  # ankle pitch
-    right[:, 5] = [0.0, 0.10, 0.0]  # ankle roll
-    mirror_y = np.diag([1.0, -1.0, 1.0])
-    flip_roll_yaw = np.diag([-1.0, -1.0, 1.0, 1.0, 1.0, -1.0])
-    left = -mirror_y @ right @ flip_roll_yaw
-    return np.concatenate([left, right], axis=1)
-
-
-ASIMO_LIKE = dict(
-    mass=50.0,
-    com_height=0.65,
-    height=1.30,
-    leg_spread=0.60,
-    touchdown_height=0.35,
-    sole_half_extents=[[0.11, 0.075], [0.11, 0.075]],
-    foot_positions=[[0.0, 0.09], [0.0, -0.09]],
-    foot_yaws=[0.0, 0.0],
-    foot_jacobian=_default_foot_jacobian(),
-    leg_velocity_limits=np.full(12, 5.0),
-    lift_time=0.15,
-    landing_time=0.15,
-    min_foot_gap=0.16,
-)
-
-
 def asimo_like_robot() -> RobotParams:
-    """``mjxfall.robot.asimo_like_params()`` without importing mjxfall.robot (float32)."""
-    return RobotParams(**{k: jnp.asarray(v, dtype=jnp.float32) for k, v in ASIMO_LIKE.items()})
+    """``mjxfall.robot.asimo_like_params()``: ``mjxfall.robot.asimo_like`` needs neither mujoco nor pydantic."""
+    return asimo_like_params()
 
 
 # ---------------------------------------------------------------------------

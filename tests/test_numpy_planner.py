@@ -4,9 +4,8 @@ The benchmark's speed-up means something only if both sides do the same
 work: here the per-push NumPy loop (benchmarks/numpy_planner.py) and the
 jitted ``plan_push`` kernel agree on a few fixed pushes that cover no fall,
 no action, a lift, a step, an unsafe best candidate (partial inertia shaping)
-and a scene with no safe region at all. Also: the benchmark's copy of the
-robot numbers equals ``asimo_like_params()``, its TOML reader equals
-``load_scene``, and it imports neither mujoco nor pydantic.
+and a scene with no safe region at all. Also: the benchmark's TOML reader
+equals ``load_scene``, and it imports neither mujoco nor pydantic.
 """
 
 import subprocess
@@ -19,7 +18,7 @@ import numpy as np
 import pytest
 
 from benchmarks import numpy_planner as npp
-from benchmarks.planner import asimo_like_robot, load_scene_toml
+from benchmarks.planner import load_scene_toml
 from mjxfall.kernels.planner import default_planner_config
 from mjxfall.kernels.push import Push, plan_push
 from mjxfall.robot import asimo_like_params
@@ -145,14 +144,6 @@ def test_lazy_loop_makes_the_same_choice(kernel_out):
         assert _angle_diff(r["candidate_direction"][valid], plan.candidates.direction[i][valid]).max() < 1e-3
 
 
-def test_benchmark_robot_copy_equals_asimo_like_params():
-    copy, original = asimo_like_robot(), asimo_like_params()
-    for name in type(original).__dataclass_fields__:
-        a, b = np.asarray(getattr(copy, name)), np.asarray(getattr(original, name))
-        assert a.dtype == b.dtype and a.shape == b.shape, name
-        np.testing.assert_array_equal(a, b, err_msg=name)
-
-
 def test_benchmark_scene_reader_equals_load_scene():
     objects, robot, config = load_scene_toml(SCENE)
     spec = load_scene(SCENE)
@@ -171,7 +162,8 @@ def test_benchmark_imports_neither_mujoco_nor_pydantic():
     code = (
         "import sys; sys.modules['mujoco'] = None; sys.modules['pydantic'] = None\n"
         "import benchmarks.planner, benchmarks.numpy_planner\n"
-        "bad = [m for m in ('mjxfall.robot', 'mjxfall.sweep', 'mjxfall.sweep.config') if m in sys.modules]\n"
+        "bad = [m for m in ('mjxfall.robot.loader', 'mjxfall.robot.spec', 'mjxfall.robot.model', 'mjxfall.sweep', "
+        "'mjxfall.sweep.config') if m in sys.modules]\n"
         "assert not bad, bad\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import pathlib
 import re
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -176,6 +178,31 @@ def test_explicit_model_path_matches_the_spec_field(asimo):
     np.testing.assert_array_equal(r.qpos_adr, asimo.qpos_adr)
     r2 = load_robot(str(ASIMO_XML), str(ASIMO_SPEC))  # plain strings work too
     assert r2.mj_model.nq == asimo.mj_model.nq
+
+
+def test_package_exports_and_models_dir():
+    import mjxfall.robot as robot
+    from mjxfall.robot import asimo_like, loader, model, spec
+
+    assert robot.MODELS_DIR == MODELS and (robot.MODELS_DIR / "asimo_like.toml").is_file()
+    assert robot.load_robot is loader.load_robot and robot.RobotModel is model.RobotModel
+    assert robot.nominal_data is model.nominal_data and robot.RobotSpecError is spec.RobotSpecError
+    assert robot.asimo_like_params is asimo_like.asimo_like_params
+    np.testing.assert_array_equal(
+        np.asarray(robot.asimo_like_params().foot_jacobian), robot.default_foot_jacobian().astype(np.float32)
+    )
+
+
+def test_asimo_like_params_import_without_mujoco_or_pydantic():
+    code = (
+        "import sys; sys.modules['mujoco'] = None; sys.modules['pydantic'] = None\n"
+        "from mjxfall.robot.asimo_like import asimo_like_params, default_foot_jacobian\n"
+        "from mjxfall.robot import asimo_like_params as again\n"
+        "assert again is asimo_like_params and default_foot_jacobian().shape == (3, 12)\n"
+        "assert float(asimo_like_params().mass) == 50.0\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
 
 
 def test_mjx_accepts_both_models(asimo, humanoid):
