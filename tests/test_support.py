@@ -371,3 +371,33 @@ def test_gradients_finite_on_features():
     np.testing.assert_allclose(grads[3], [1, 0], atol=1e-6)  # inside, nearest the +x edge
     np.testing.assert_allclose(grads[4], [1, 0], atol=1e-6)
     np.testing.assert_allclose(grads[5], [np.sqrt(0.5)] * 2, atol=1e-6)
+
+
+def test_pendulum_nearest_feature_is_this_rule(random_queries):
+    """The pendulum's component-wise nearest-feature search (``pendulum._nearest``, written out over the edges
+    for speed) is ``nearest_boundary_point``: same point, same edge-or-vertex decision and pivot, same signed
+    distance, on random polygons and points (segments and single points included)."""
+    from mjxfall.kernels import pendulum
+
+    points, verts, mask, near, _ = random_queries
+
+    def one(q, v, m):
+        edges, count = pendulum._edge_list(v, m)
+        return pendulum._nearest(q[0], q[1], edges, count, jnp.ones((), q.dtype))
+
+    args, n = _queries(points, verts, mask)
+    got = jax.tree.map(lambda x: np.asarray(x)[:n], jax.jit(jax.vmap(one))(*args))
+    np.testing.assert_allclose(np.stack([got.px, got.py], -1), near.point, atol=1e-6)
+    np.testing.assert_array_equal(got.is_vertex, near.is_vertex)
+    np.testing.assert_allclose(got.signed_distance, near.signed_distance, atol=1e-6)
+    rows = np.arange(len(points))
+    vertex_pivot = verts[rows, near.vertex]
+    edge_start = verts[rows, near.edge]
+    pivot = np.where(near.is_vertex[:, None], vertex_pivot, edge_start)
+    np.testing.assert_allclose(np.stack([got.pivot_x, got.pivot_y], -1), pivot, atol=1e-6)
+    hinge = ~near.is_vertex
+    axis = np.stack([got.axis_x, got.axis_y], -1)
+    assert np.all(axis[~hinge] == 0)
+    # The hinge axis is the edge's direction: normal to its outward normal.
+    np.testing.assert_allclose(np.sum(axis[hinge] * near.outward_normal[hinge], -1), 0.0, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(axis[hinge], axis=-1), 1.0, atol=1e-6)

@@ -185,7 +185,10 @@ def _nearest(qx, qy, edges: list[_Edge], count, one) -> _Nearest:
     """The boundary feature nearest (qx, qy): ``support._nearest_on_edges`` unrolled over the edges.
 
     Same rule and tolerances: the nearest edges within ``_LENGTH_TOL``, of
-    them the first whose line the point is farthest outside of.
+    them the first whose line the point is farthest outside of. The rule is
+    support's; this is its component-wise form for the pendulum's step loop
+    (module docstring), held equal to ``support.nearest_boundary_point`` by
+    tests/test_support.py.
     """
     dist, offset, t_raw, t, cx, cy = [], [], [], [], [], []
     for e in edges:
