@@ -130,11 +130,12 @@ def plan(
         except RobotSpecError as exc:
             raise UserError(str(exc)) from None
 
+    from mjxfall.report import plots
     from mjxfall.sweep.single import plan_one
 
-    report, fig = plan_one(spec, direction, force, duration, height, robot=robot)
-    from mjxfall.report import plots
-
+    report, pic = plan_one(spec, direction, force, duration, height, robot=robot)
+    fig = plots.plan_figure(pic.objects, pic.names, pic.robot_radius, pic.reach, pic.plan, pic.state, pic.path,
+                            pic.sole_half_extents, pic.title, pic.labels, w1=pic.w1)
     plots.save_figure(fig, out)
     report["picture"] = str(out)
     if as_json:
@@ -199,7 +200,7 @@ def sweep(
 
     from mjxfall import store
     from mjxfall.sweep.backends import BACKENDS, run_sweep
-    from mjxfall.sweep.sweep_config import load_sweep
+    from mjxfall.sweep.config import load_sweep
 
     if backend not in BACKENDS:
         raise UserError(f"--backend: must be one of {', '.join(BACKENDS)} (got {backend!r})")
@@ -223,14 +224,15 @@ def sweep(
         raise UserError(
             f"{config_file}: sweep.chunk_size: {config.chunk_size} is not a multiple of the {ndev} local devices"
         )
+    dataset = store.Dataset(out)
     try:
-        state = store.check_out_dir(out, config, force)
+        state = dataset.check(config, force)
     except store.StoreError as exc:
         raise UserError(str(exc)) from None
     console = Console(stderr=True)
     if state == "resume":
         console.print(f"resuming the sweep in {out} (config sha256 {config.sha256[:12]})")
-    stats = run_sweep(config, out, force=force, backend=backend, progress=not quiet, console=console,
+    stats = run_sweep(config, dataset, force=force, backend=backend, progress=not quiet, console=console,
                       ray_address=ray_address, ray_num_cpus=ray_cpus)
     _print_sweep_summary(config, out, stats)
 

@@ -17,6 +17,11 @@ Resume: a shard whose file exists with the same config sha256 is done. A
 folder holding a dataset of another config is refused (:class:`StoreError`)
 unless ``force``, which deletes it first. Names starting with ``_`` or ``.``
 are skipped by pyarrow, DuckDB and Polars readers.
+
+:class:`Dataset` is a dataset folder as the sweep layer writes it (it
+implements ``mjxfall.sweep.backends.DatasetFolder``: the CLI makes one and
+passes it to ``run_sweep``). :func:`load_manifest` reads a manifest back as a
+typed :class:`Manifest`, its config a ``ResolvedSweep`` (hash-checked).
 """
 
 from __future__ import annotations
@@ -33,7 +38,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from mjxfall._io import atomic_path, write_text_atomic
-from mjxfall.sim.outcomes import STATUS_LABELS  # noqa: F401  (re-exported: the labels of *_status)
+from mjxfall.sim.outcomes import STATUS_LABELS  # re-exported: the labels of *_status
+from mjxfall.sweep.config import ConfigError, ResolvedSweep
 
 MANIFEST = "_mjxfall.json"
 META_KEY = b"mjxfall"
@@ -59,9 +65,13 @@ _SIM = ("validate", "oracle")
 _PLAN_ONLY = ("plan",)
 
 
-_STATUS_TEXT = ("fell (touchdown), caught (fall trigger, then standing at rest), no_fall (no fall trigger, "
-                "standing at rest), delayed (neither fallen nor standing at rest by the cap), diverged, "
-                "unavoidable (fell; no safe fall region)")
+#: What each status label means, in the column descriptions (every label of mjxfall.sim.outcomes.Status).
+_STATUS_MEANING = {"fell": "touchdown", "caught": "fall trigger, then standing at rest",
+                   "no_fall": "no fall trigger, standing at rest",
+                   "delayed": "neither fallen nor standing at rest by the cap", "diverged": "",
+                   "unavoidable": "fell; no safe fall region"}
+assert set(_STATUS_MEANING) == set(STATUS_LABELS), "every status needs its meaning here"
+_STATUS_TEXT = ", ".join(f"{s} ({_STATUS_MEANING[s]})" if _STATUS_MEANING[s] else s for s in STATUS_LABELS)
 
 
 def _outcome_columns(prefix: str, who: str) -> list[Column]:
@@ -165,6 +175,12 @@ COLUMNS: tuple[Column, ...] = tuple(
     ]
 )
 
+#: Columns a shard holds only when its rows carry them (appended after COLUMNS).
+OPTIONAL_COLUMNS: tuple[Column, ...] = (
+    Column("controller_variant", _S, "", "controller variant (mjxfall.sim.validate.CONTROLLER_VARIANTS): none, "
+           "placement, partial, all; rows (push_id, controller_variant)", _SIM),
+)
+
 PARTITION_COLUMNS: tuple[Column, ...] = (
     Column("model", _S, "", "robot model name (hive partition)"),
     Column("scene", _S, "", "scene name (hive partition)"),
@@ -221,7 +237,7 @@ def read_manifest(out: str | pathlib.Path) -> Optional[dict]:
         raise StoreError(f"{path}: unreadable manifest; remove the folder or pass --force") from None
 
 
-def check_out_dir(out: str | pathlib.Path, config, force: bool = False) -> str:
+def check_out_dir(out: str | pathlib.Path, config: ResolvedSweep, force: bool = False) -> str:
     """Check that ``out`` can take this config's dataset, writing nothing.
 
     Returns:
@@ -241,6 +257,13 @@ def check_out_dir(out: str | pathlib.Path, config, force: bool = False) -> str:
     if manifest is None:
         raise StoreError(f"--out: {out} is not empty and holds no mjxfall dataset ({MANIFEST}); choose another folder")
     if manifest.get("config_sha256") == config.sha256:
+        try:  # the recorded config parses back into the same typed config
+            same = ResolvedSweep.from_manifest(manifest, where=str(out / MANIFEST)).config == config.config
+        except ConfigError as exc:
+            raise StoreError(f"--out: {exc}; remove the folder or pass --force") from None
+        if not same:
+            raise StoreError(f"--out: {out / MANIFEST}: its config differs from this one with the same sha256; "
+                             f"remove the folder or pass --force")
         return "resume"
     if force:
         return "replace"
@@ -251,7 +274,8 @@ def check_out_dir(out: str | pathlib.Path, config, force: bool = False) -> str:
     )
 
 
-def prepare(out: str | pathlib.Path, config, force: bool = False, *, extra: Optional[dict] = None) -> str:
+def prepare(out: str | pathlib.Path, config: ResolvedSweep, force: bool = False, *,
+            extra: Optional[dict] = None) -> str:
     """Make ``out`` ready for this config's dataset (see :func:`check_out_dir`) and write the manifest.
 
     Removes stale temporary files of an interrupted run; with ``force``
@@ -271,17 +295,93 @@ def prepare(out: str | pathlib.Path, config, force: bool = False, *, extra: Opti
     return state
 
 
-def manifest_for(config, extra: Optional[dict] = None) -> dict:
+def manifest_for(config: ResolvedSweep, extra: Optional[dict] = None) -> dict:
+    """The manifest of a config's dataset: its JSON (from the typed config), sha256, source, versions, device."""
     return {
         "format": 1,
         "config_sha256": config.sha256,
-        "config": config.data,
+        "config": config.json_data(),
         "source": config.source,
         "tier": config.tier,
         "versions": versions(),
         "device": device_info(),
         **(extra or {}),
     }
+
+
+def metadata_for_shard(config: ResolvedSweep, shard_id: str) -> dict:
+    """A shard file's schema metadata (key ``mjxfall``): the config JSON, its sha256, tier, shard id, versions,
+    device."""
+    return {
+        "format": 1,
+        "config": config.json_data(),
+        "config_sha256": config.sha256,
+        "tier": config.tier,
+        "shard": shard_id,
+        "versions": versions(),
+        "device": device_info(),
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class Manifest:
+    """A dataset's manifest, typed: its config (parsed back and hash-checked), versions and device."""
+
+    config: ResolvedSweep
+    versions: dict
+    device: dict
+
+    @classmethod
+    def from_json(cls, manifest: dict, where: str = MANIFEST) -> "Manifest":
+        """Raises ConfigError: the recorded config does not parse or does not hash to its sha256."""
+        return cls(ResolvedSweep.from_manifest(manifest, where=where), dict(manifest.get("versions") or {}),
+                   dict(manifest.get("device") or {}))
+
+
+def load_manifest(out: str | pathlib.Path) -> Optional[Manifest]:
+    """The typed manifest of the dataset in ``out`` (None without one).
+
+    Raises:
+      StoreError: unreadable, or its config does not parse back (another mjxfall version).
+    """
+    manifest = read_manifest(out)
+    if manifest is None:
+        return None
+    try:
+        return Manifest.from_json(manifest, where=str(pathlib.Path(out) / MANIFEST))
+    except ConfigError as exc:
+        raise StoreError(str(exc)) from None
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    """A dataset folder, as a sweep writes it (``mjxfall.sweep.backends.DatasetFolder``).
+
+    Picklable (Ray tasks): it travels with its absolute path.
+    """
+
+    path: pathlib.Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "path", pathlib.Path(self.path))
+
+    def check(self, config: ResolvedSweep, force: bool = False) -> str:
+        return check_out_dir(self.path, config, force)
+
+    def prepare(self, config: ResolvedSweep, force: bool = False) -> str:
+        return prepare(self.path, config, force)
+
+    def done(self, config: ResolvedSweep, shard) -> bool:
+        return shard_done(self.path, shard.relpath, config.sha256)
+
+    def write(self, config: ResolvedSweep, shard, frame: pd.DataFrame) -> pathlib.Path:
+        """The shard's rows (``mjxfall.sweep.grid.Shard``), with the optional columns they carry."""
+        extra = [c for c in OPTIONAL_COLUMNS if c.name in frame.columns]
+        return write_shard(self.path, shard.relpath, frame, config.tier, metadata_for_shard(config, shard.id),
+                           extra=extra)
+
+    def __reduce__(self):
+        return (Dataset, (self.path.resolve(),))
 
 
 def remove_temporaries(out: str | pathlib.Path) -> int:
@@ -358,10 +458,16 @@ def shard_metadata(path: str | pathlib.Path) -> dict:
 __all__ = [
     "COLUMNS",
     "Column",
+    "Dataset",
     "MANIFEST",
+    "Manifest",
+    "OPTIONAL_COLUMNS",
     "PARTITION_COLUMNS",
+    "STATUS_LABELS",
     "StoreError",
     "check_out_dir",
+    "load_manifest",
+    "metadata_for_shard",
     "prepare",
     "read_dataset",
     "read_manifest",

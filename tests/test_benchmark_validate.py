@@ -7,12 +7,12 @@ benchmark's own functions (``Setup``, ``make_bare_rollout``,
 ``bare_initial_data``, ``CRollout``, ``run_pass1``):
 
 1. bare ``mjx.step`` (float32) and ``mujoco.rollout`` (float64, 2 threads,
-   one MjData per thread) reach the same final qpos after 40 steps of zero
+   one MjData per thread) reach the same final qpos after 41 steps of zero
    control;
 2. pass 1 with the motors off from the first step (``max_inclination`` < 0)
-   and no push computes the same dynamics: stopped after 40 steps (a rest
-   test that holds from t = 0 for its 0.2 s), its final qpos equals the
-   bare scan's;
+   and no push computes the same dynamics: stopped after 41 steps (a rest
+   test that holds from t = 0: its first step, then its 0.2 s), its final
+   qpos equals the bare scan's;
 3. with the controller on and no push, pass 1 holds the nominal pose and
    stops at rest 0.2 s after the (zero) push, while zero control sags;
 4. the C rollout is deterministic across calls, chunks and threads.
@@ -20,7 +20,7 @@ benchmark's own functions (``Setup``, ``make_bare_rollout``,
 Shapes are those of tests/test_validate.py's pass 1 (4 pushes, 2 object rows,
 a 3.0 s cap = 600 steps, the ASIMO-like robot), so pass 1 reuses that
 compiled program (persistent cache, conftest.py): the configs below differ
-from it in traced values only. The one new compile is the 40-step bare scan
+from it in traced values only. The one new compile is the 41-step bare scan
 of 2 environments.
 
 Measured (CPU, jax 0.10.2, mujoco 4.0.1 / mjx 3.17.0), printed with ``pytest -s``:
@@ -46,7 +46,7 @@ B = 4  # pass 1's batch (tests/test_validate.py's shape)
 B_BARE = 2  # the bare scan and the C rollout
 N_OBJ = 2
 MAX_TIME_S = 3.0  # 600 steps, as tests/test_validate.py
-SHORT_STEPS = 40  # = the rest test's 0.2 s: pass 1 below stops after exactly this many steps
+SHORT_STEPS = 41  # the rest window's first step sets where it starts, then 0.2 s of rest: pass 1 below stops then
 PUSH_END_S = bench.PUSH_DURATION_S  # the rest test holds from the end of the push on
 
 C_TOL = 2e-5  # rad or m, bare MJX (float32) vs MuJoCo C (float64) after 20 steps
@@ -100,10 +100,10 @@ def test_pass1_with_motors_off_matches_bare(setup, bare_final):
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     config = setup.config.replace(
         max_inclination=f32(-1.0),  # motors off from the first step: zero ctrl
-        rest_speed=f32(1e9), rest_angular_speed=f32(1e9),  # "at rest" from the first step: frozen after SHORT_STEPS
+        rest_radius=f32(1e9), rest_angle=f32(1e9),  # "at rest" from the first step: frozen after SHORT_STEPS
     )
     assert config.n_steps == setup.config.n_steps == 600  # the compiled program of tests/test_validate.py
-    assert config.rest_steps == SHORT_STEPS
+    assert config.rest_steps == SHORT_STEPS - 1
     pushes = _still_pushes(setup, B)
     pushes = pushes.replace(duration=jnp.full_like(pushes.duration, -1.0))  # the rest test holds from t = 0
     p1 = bench.rollout.pass1(setup.mx, setup.robot, pushes, setup.objects, config, setup.tables)
@@ -131,7 +131,7 @@ def test_pass1_controller_holds_the_pose(setup, bare_final):
     assert not np.asarray(p1.fall_triggered).any()
     # Standing still from the start: at rest for 0.2 s once the (zero) push is over, then stopped.
     assert (np.asarray(p1.outcome.status) == bench.outcomes.Status.NO_FALL).all() and np.asarray(p1.outcome.at_rest).all()
-    np.testing.assert_allclose(np.asarray(p1.final_time), PUSH_END_S + SHORT_STEPS * setup.dt, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(p1.final_time), PUSH_END_S + setup.config.rest_steps * setup.dt, atol=1e-4)
     assert dev < HOLD_TOL
     assert sag > max(SAG_MIN, 2 * dev)
 

@@ -284,7 +284,8 @@ def _read(time, com, touchdown, hits, speed=None, energy=0.0, resting=False, sta
     return outcomes.Readout(
         time=jnp.asarray(time, jnp.float32), com=jnp.asarray(com, jnp.float32), touchdown=jnp.asarray(touchdown),
         hits=hits, approach_speed=jnp.asarray(speed if speed is not None else np.zeros(n), jnp.float32),
-        energy=jnp.asarray(energy, jnp.float32), resting=jnp.asarray(resting), standing=jnp.asarray(standing))
+        energy=jnp.asarray(energy, jnp.float32), trunk_rot=jnp.eye(3), settled=jnp.asarray(True),
+        resting=jnp.asarray(resting), standing=jnp.asarray(standing))
 
 
 REST = 3  # steps of rest that make "at rest" in these tests
@@ -386,13 +387,14 @@ def test_status_labels_come_from_the_enum():
 # The run-to-rest monitor step on real MJX states
 
 
-def _lying(robot, speed):
-    """MuJoCo C data of the robot lying on its back on the floor, sliding along +x at ``speed`` m/s."""
+def _lying(robot, speed, dx=0.0):
+    """MuJoCo C data of the robot lying on its back on the floor, ``dx`` m along +x, sliding along +x at ``speed`` m/s."""
     from mjxfall.robot import nominal_data
 
     m = robot.mj_model
     d = nominal_data(robot)
     a = robot.root_qpos_adr
+    d.qpos[a] += dx
     d.qpos[a + 2] = robot.floor_z + 0.12
     d.qpos[a + 3:a + 7] = [math.cos(-math.pi / 4), 0.0, math.sin(-math.pi / 4), 0.0]  # pitched back 90 deg
     d.qvel[:] = 0.0
@@ -404,7 +406,8 @@ def _lying(robot, speed):
 
 def test_monitor_step_runs_on_past_touchdown_and_sees_a_later_hit(asimo):
     """A robot already down is not finished while it still moves, a post it slides into then is a hit, and
-    it is finished once at rest (the rule of DESIGN 3.9; the old monitor stopped a margin after touchdown)."""
+    it is finished once at rest: the CoM within the rest ball for the rest time (the rule of DESIGN 3.9; the
+    old monitor stopped a margin after touchdown)."""
     from mujoco import mjx
 
     from mjxfall.sim.rollout import make_rollout_config
@@ -414,6 +417,7 @@ def test_monitor_step_runs_on_past_touchdown_and_sees_a_later_hit(asimo):
     tables = outcomes.geom_tables(asimo)
     config = make_rollout_config(m.opt.timestep, horizon=1.5, max_time=3.0)
     moving, still = (mjx.put_data(m, _lying(asimo, v)) for v in (0.5, 0.0))
+    slid = mjx.put_data(m, _lying(asimo, 0.5, dx=0.05))  # 5 cm on: out of the 1 cm rest ball
     post = jnp.array([[float(moving.subtree_com[asimo.trunk_body][0]), 0.0, 0.3, 1.0]], jnp.float32)
     step = jax.jit(lambda dk, mon, objects: outcomes.monitor_step(mx, dk, dk, mon, jnp.asarray(True), asimo, tables,
                                                                  objects, config, 0.1))
@@ -422,15 +426,29 @@ def test_monitor_step_runs_on_past_touchdown_and_sees_a_later_hit(asimo):
     # Down and sliding, no object: not finished (the old rule stopped at touchdown + margin).
     mon, advance, finished = step(moving, fallen, jnp.zeros((1, 4)))
     assert bool(advance) and not bool(finished) and not bool(mon.at_rest) and not bool(mon.hit)
+    mon, _, finished = step(slid, mon.replace(rest_steps=jnp.int32(config.rest_steps - 1)), jnp.zeros((1, 4)))
+    assert not bool(finished) and int(mon.rest_steps) == 0  # moved 5 cm: a new rest window
     # A post under the sliding body, a second after touchdown: a hit, with its severity.
     mon, _, finished = step(moving, fallen, post)
     assert bool(mon.hit) and float(mon.hit_time) == pytest.approx(2.0) and not bool(finished)
     assert float(mon.hit_energy) == pytest.approx(0.5 * float(m.body_subtreemass[asimo.trunk_body]) * 0.25, rel=0.2)
     # Still: the rest streak grows one step at a time and ends the rollout when it reaches the rest time.
-    mon = fallen.replace(rest_steps=jnp.int32(config.rest_steps - 2))
+    mon, _, _ = step(still, fallen, jnp.zeros((1, 4)))  # the window's first step: where it starts
+    assert int(mon.rest_steps) == 0
+    mon = mon.replace(rest_steps=jnp.int32(config.rest_steps - 2))
     mon, _, finished = step(still, mon, jnp.zeros((1, 4)))
     assert not bool(finished) and int(mon.rest_steps) == config.rest_steps - 1
     mon, _, finished = step(still, mon, jnp.zeros((1, 4)))
     assert bool(finished) and bool(mon.at_rest)
     out = outcomes.finish_outcome(mon, jnp.zeros(3), jnp.asarray(True), jnp.asarray(True))
     assert int(out.status) == Status.FELL and bool(out.at_rest)
+
+
+def test_rotation_angle_is_exact_near_zero_and_at_large_angles():
+    def rot_z(a):
+        c, s = math.cos(a), math.sin(a)
+        return jnp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], jnp.float32)
+
+    for a in (0.0, 1e-3, 0.035, 1.0, 3.0):
+        assert float(outcomes.rotation_angle(rot_z(0.3), rot_z(0.3 + a))) == pytest.approx(a, abs=2e-6)
+    assert math.isnan(float(outcomes.rotation_angle(jnp.full((3, 3), jnp.nan), jnp.eye(3))))

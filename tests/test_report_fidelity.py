@@ -24,7 +24,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from mjxfall import store
 from mjxfall.report import build, plots, tables
+from tests.test_store import synthetic_config
 
 NEVER_HARMLESS = ("delayed", "diverged")
 
@@ -139,17 +141,12 @@ def oracle_frame() -> pd.DataFrame:
     return frame
 
 
-def manifest(objects=None) -> dict:
-    return {
-        "config": {
-            "sweep": {"name": "synthetic"},
-            "scenes": [{"name": "two_objects", "reach_factor": 1.5, "objects": objects or []}],
-            "models": [{"name": "asimo_like", "robot_radius_m": 0.3, "height_m": 1.3}],
-            "grid": {"directions_deg": [0.0, 90.0, 180.0, 270.0], "forces_n": [300.0, 400.0], "durations_s": [0.1],
-                     "heights_m": [], "planner_variants": [{"name": "default"}]},
-        },
-        "config_sha256": "0" * 64,
-    }
+def manifest(objects=None, controller="placement") -> store.Manifest:
+    """The typed manifest of the synthetic frames' sweep (scene two_objects; no model file is read)."""
+    config = synthetic_config("synthetic", forces=(300.0, 400.0), directions=(0.0, 90.0, 180.0, 270.0),
+                              tier="validate", objects=objects or [], controller=controller, scene="two_objects")
+    return store.Manifest(config, versions={"mjxfall": "0.1.0"}, device={"platform": "cpu", "kind": "cpu",
+                                                                         "count": 1})
 
 
 def _row(frame, strategy):
@@ -428,8 +425,7 @@ def test_report_meta_controller_variants():
     man = manifest()
     both = pd.concat([frame.assign(controller_variant="none"), frame.assign(controller_variant="placement")])
     assert build.report_meta(both, man, "x")["controller"] == "none, placement"
-    man["config"]["controller"] = {"variant": "shaping"}
-    assert build.report_meta(frame, man, "x")["controller"] == "shaping"
+    assert build.report_meta(frame, manifest(controller="partial"), "x")["controller"] == "partial"
     plan = frame[["push_id", "strategy"]]
     assert build.report_meta(plan, manifest(), "x")["controller"] == "placement (not run: plan tier)"
 

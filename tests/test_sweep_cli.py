@@ -137,6 +137,48 @@ def test_rerun_gives_identical_data(plan_dataset, plan_config, workdir):
 
 
 # --------------------------------------------------------------------------
+# The resolved config: its sha256 identifies the dataset
+
+#: ``load_sweep(path, tier).sha256`` of the bundled sweeps, recorded with the untyped config module (nested
+#: dicts) before the resolved config became typed: datasets written then resume only while these hold. They
+#: change, on purpose, with the model files (their hashes and figures are part of the config).
+BUNDLED_SHA256 = {
+    ("sweeps/quick.toml", None): "6007bfcd8cefcc7b8c76a166c6e47e9aeb4944285e4906034b46510b7a6363b6",
+    ("sweeps/quick.toml", 'plan'): "080de43b74e74e051153ebb137be0d998a8b5cecf2acabcf6bf20b8e8a88da2f",
+    ("sweeps/quick.toml", 'oracle'): "cf0e2c65563440bc9d4b7f92f4248b3049c97e13a3e9f97834d8b93c68c7e619",
+    ("sweeps/paper_scene.toml", None): "9a95aca8587ffa04d1199b7ea0f21286f1f84c6c2faf67a14bd406e95c564701",
+    ("sweeps/paper_scene.toml", 'plan'): "d5e9b085845c0f5a2118c671967f507a87a1ed26f2655f66d6d45e9ca9f10329",
+    ("sweeps/paper_scene.toml", 'oracle'): "c8962d37ee5d1feee953464f2e4806da21773b20de31236e64fb8826458422a9",
+    ("benchmarks/sweep_10k.toml", None): "c873162e108bd0d46f5956e8f0d80df789d944437dfcded87d7db4760e5ba8e5",
+    ("benchmarks/sweep_10k.toml", 'plan'): "f73e9fddb13d9cf398851cffd765278e2c71c5ae4a9eefe3b816dc4a50d30f8a",
+    ("benchmarks/sweep_10k.toml", 'oracle'): "aecb0588e4519cd8bee877213cadd80e120f8f56c1a26745281fc56d4ac23b23",
+}
+
+
+@pytest.mark.parametrize("path, tier", sorted(BUNDLED_SHA256, key=str))
+def test_bundled_sweeps_keep_their_sha256(path, tier):
+    from mjxfall.sweep.config import ResolvedSweep, load_sweep
+
+    config = load_sweep(ROOT / path, tier)
+    assert config.sha256 == BUNDLED_SHA256[path, tier], f"{path}: the resolved config's JSON changed"
+    again = ResolvedSweep.from_json(config.json(), config.sha256, config.source)  # what a report reads back
+    assert again == config and again.json() == config.json()
+
+
+def test_resolved_config_by_attribute(plan_config):
+    from mjxfall.sweep.config import load_sweep
+
+    config = load_sweep(plan_config)
+    assert config.tier == "plan" and config.chunk_size == CHUNK and config.sweep.seed == 0
+    assert config.grid.forces_n == (300.0, 450.0, 1.0e7) and config.grid.n_pushes == 12
+    assert config.config.n_scenarios == 12 and [m.name for m in config.models] == ["asimo_like"]
+    assert config.scenes[0].name == "figure1" and config.scenes[0].object_array().shape == (4, 3)
+    assert config.planner_variants[0].name == "default" and config.rollout.max_time_s == 3.5
+    with pytest.raises(Exception, match="frozen"):
+        config.grid.forces_n = (1.0,)
+
+
+# --------------------------------------------------------------------------
 # Bad input: one line, exit 2, nothing written.
 
 BAD = {
@@ -246,7 +288,7 @@ def test_sweeps_of_different_configs_share_the_robot_and_mjx_model(plan_config, 
     """The robot is a static argument of the MJX passes (compared by identity): two configs of one model
     share it, and its MJX model, so that a second sweep in a process reuses the first one's compiled passes."""
     from mjxfall.sweep import runner
-    from mjxfall.sweep.sweep_config import load_sweep
+    from mjxfall.sweep.config import load_sweep
 
     plan, validate = load_sweep(plan_config), load_sweep(plan_config, tier="validate")
     other = load_sweep(_write(workdir, "plan_other.toml", PLAN_TOML.replace("1.0e7", "600.0")), tier="oracle")

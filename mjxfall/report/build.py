@@ -22,14 +22,15 @@ filmstrip of one push.
 The report never flatters: every status is shown, a hit is always shown as a
 hit (whatever the rollout's status), and ``delayed`` and ``diverged`` rollouts
 are never harmless.
+
+The dataset's manifest is read typed (``mjxfall.store.load_manifest``: the
+config parsed back into a ``ResolvedSweep``, its hash checked); the sections
+are ``mjxfall.report.sections`` objects, shared with the filmstrip.
 """
 
 from __future__ import annotations
 
-import base64
-import dataclasses
 import datetime as _dt
-import io
 import os
 import pathlib
 import textwrap
@@ -41,68 +42,15 @@ import pandas as pd
 from mjxfall import store
 from mjxfall._io import atomic_path, write_text_atomic
 from mjxfall.report import tables
+from mjxfall.report.sections import Image, Section, Table
+from mjxfall.report.sections import png_bytes as _png
+from mjxfall.sweep.config import ResolvedSweep
 
 TEMPLATE = "report.html.j2"
 
 
 class ReportError(ValueError):
     """Bad input to the report (one line)."""
-
-
-@dataclasses.dataclass
-class Image:
-    name: str  # file name of the PNG
-    title: str
-    caption: str
-    png: bytes
-
-    @property
-    def data_uri(self) -> str:
-        return "data:image/png;base64," + base64.b64encode(self.png).decode()
-
-
-@dataclasses.dataclass
-class Table:
-    title: str
-    frame: pd.DataFrame
-    note: str = ""
-
-    def html(self) -> str:
-        return self.frame.to_html(index=False, border=0, classes="tbl", na_rep="", float_format=lambda v: f"{v:.3g}")
-
-    def markdown(self) -> str:
-        return frame_to_markdown(self.frame)
-
-
-@dataclasses.dataclass
-class Section:
-    title: str
-    text: str = ""
-    images: list = dataclasses.field(default_factory=list)
-    tables: list = dataclasses.field(default_factory=list)
-    notes: list = dataclasses.field(default_factory=list)
-
-
-def frame_to_markdown(frame: pd.DataFrame) -> str:
-    def cell(v):
-        if isinstance(v, float):
-            return "" if not np.isfinite(v) else f"{v:.3g}"
-        return str(v).replace("|", "\\|")
-
-    cols = [str(c).replace("|", "\\|") for c in frame.columns]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join(" --- " for _ in cols) + "|"]
-    for row in frame.itertuples(index=False):
-        lines.append("| " + " | ".join(cell(v) for v in row) + " |")
-    return "\n".join(lines)
-
-
-def _png(fig) -> bytes:
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return buf.getvalue()
 
 
 # --------------------------------------------------------------------------
@@ -162,18 +110,9 @@ def _groups(frame: pd.DataFrame, limit: int = 6):
     return out[:limit], max(0, len(out) - limit)
 
 
-def _scene_of(manifest: dict, name: str) -> Optional[dict]:
-    for s in manifest["config"]["scenes"]:
-        if s["name"] == name:
-            return s
-    return None
-
-
-def _model_of(manifest: dict, name: str) -> Optional[dict]:
-    for m in manifest["config"]["models"]:
-        if m["name"] == name:
-            return m
-    return None
+def _named(items, name: str):
+    """The item of a config's list (scenes, models) called ``name``, else None."""
+    return next((item for item in items if item.name == name), None)
 
 
 def _slug(text: str) -> str:
@@ -315,7 +254,7 @@ def _outcome_words(row: pd.Series, who: str) -> str:
     return f"{who} hit ({row[f'{who}_status']})" if cls == "hit" else f"{who} {cls}"
 
 
-def pictures_section(frame: pd.DataFrame, manifest: dict, tier: str) -> Section:
+def pictures_section(frame: pd.DataFrame, config: ResolvedSweep, tier: str) -> Section:
     from mjxfall.kernels.geometry import safe_fall_regions
     from mjxfall.report import plots
 
@@ -325,13 +264,14 @@ def pictures_section(frame: pd.DataFrame, manifest: dict, tier: str) -> Section:
                   "unsafe), the chosen prediction (black), No Action (grey dashed), and for simulated tiers the "
                   "actual MJX directions of the baseline (purple dotted) and the controller (orange).")
     for why, row in _pick_rows(frame, tier):
-        scene = _scene_of(manifest, str(row.get("scene", ""))) or {"objects": [], "reach_factor": 1.5}
-        model = _model_of(manifest, str(row.get("model", ""))) or {"robot_radius_m": 0.3, "height_m": 1.3}
-        objs = np.asarray([[o["x"], o["y"], o["radius"]] for o in scene["objects"]], np.float32).reshape(-1, 3)
-        names = [o["name"] for o in scene["objects"]]
-        radius, height = float(model["robot_radius_m"]), float(model["height_m"])
+        scene = _named(config.scenes, str(row.get("scene", "")))
+        model = _named(config.models, str(row.get("model", "")))
+        objs = scene.object_array() if scene is not None else np.zeros((0, 3), np.float32)
+        names = scene.object_names if scene is not None else []
+        reach_factor = float(scene.reach_factor) if scene is not None else 1.5
+        radius, height = (float(model.robot_radius_m), float(model.height_m)) if model is not None else (0.3, 1.3)
         regions = safe_fall_regions(objs if len(objs) else np.zeros((1, 3), np.float32), radius, height,
-                                    float(scene["reach_factor"]))
+                                    reach_factor)
         if "controller_status" in row:
             outcome = f"{_outcome_words(row, 'baseline')}, {_outcome_words(row, 'controller')}"
         else:
@@ -339,7 +279,7 @@ def pictures_section(frame: pd.DataFrame, manifest: dict, tier: str) -> Section:
                                                                         "predicted unsafe")
         title = (f"{why}: {row['push_force_n']:.0f} N towards {row['push_direction_deg']:.0f} deg, "
                  f"{row['strategy'] or 'no plan'}; {outcome}")
-        fig = plots.row_figure(row, objs, names, radius, float(scene["reach_factor"]) * height, regions,
+        fig = plots.row_figure(row, objs, names, radius, reach_factor * height, regions,
                                textwrap.fill(title, 70))
         variant = f"_{_slug(str(row['controller_variant']))}" if "controller_variant" in row else ""
         caption = f"push_id {int(row['push_id'])}" + (f", controller variant {row['controller_variant']}"
@@ -500,18 +440,19 @@ def oracle_section(frame: pd.DataFrame) -> Optional[Section]:
                                  tables.oracle_candidate_table(frame))])
 
 
-def build_sections(frame: pd.DataFrame, manifest: dict, filmstrip: bool = True) -> list[Section]:
+def build_sections(frame: pd.DataFrame, manifest: store.Manifest, filmstrip: bool = True) -> list[Section]:
+    """Every section of the report of a dataset (its rows and its typed manifest)."""
     tier = tables.tier_of(frame)
     sections = [counts_section(frame, tier), fidelity_section(frame, tier), map_section(frame, tier),
                 strategy_section(frame), error_section(frame, tier)]
     oracle = oracle_section(frame)
     if oracle is not None:
         sections.append(oracle)
-    sections.append(pictures_section(frame, manifest, tier))
+    sections.append(pictures_section(frame, manifest.config, tier))
     if filmstrip:
         from mjxfall.report.filmstrip import filmstrip_section
 
-        sections.append(filmstrip_section(frame, manifest))
+        sections.append(filmstrip_section(frame, manifest.config))
     return sections
 
 
@@ -525,7 +466,7 @@ def build_report(results, out, *, filmstrip: bool = True, title: Optional[str] =
     if not results.is_dir():
         raise ReportError(f"{results}: no such dataset folder")
     try:
-        manifest = store.read_manifest(results)
+        manifest = store.load_manifest(results)
     except store.StoreError as exc:
         raise ReportError(str(exc)) from None
     if manifest is None:
@@ -561,45 +502,41 @@ def build_report(results, out, *, filmstrip: bool = True, title: Optional[str] =
     return paths
 
 
-def controller_variants(frame: pd.DataFrame, manifest: dict) -> str:
+def controller_variants(frame: pd.DataFrame, config: ResolvedSweep) -> str:
     """The controller variant(s) that ran.
 
     The distinct ``controller_variant`` values, else the config's
-    ``controller.variant``, else ``placement`` (the default). The plan tier
-    runs no controller; it says so.
+    ``controller.variant``. The plan tier runs no controller; it says so.
     """
     names = []
     if "controller_variant" in frame.columns:
         names = sorted(str(v) for v in frame["controller_variant"].dropna().unique())
     if not names:
-        variant = ((manifest.get("config") or {}).get("controller") or {}).get("variant")
-        names = [str(variant) if variant else "placement"]
+        names = [config.controller.variant]
     text = ", ".join(names)
     return text + " (not run: plan tier)" if tables.tier_of(frame) == "plan" else text
 
 
-def report_meta(frame: pd.DataFrame, manifest: dict, results, title: Optional[str] = None) -> dict:
+def report_meta(frame: pd.DataFrame, manifest: store.Manifest, results, title: Optional[str] = None) -> dict:
     """The header of the report: dataset, tier, pushes, controller variant(s), grid, config hash, device, versions."""
-    cfg = manifest["config"]
-    grid = cfg["grid"]
-    planners = cfg.get("planner_variants") or grid.get("planner_variants") or []
-    planners = [v["name"] if isinstance(v, dict) else str(v) for v in planners]
+    cfg = manifest.config
+    grid = cfg.grid
+    device = {"platform": "?", "kind": "?", "count": 1, **manifest.device}
     return {
-        "title": title or f"mjxfall report: {cfg['sweep']['name']}",
+        "title": title or f"mjxfall report: {cfg.name}",
         "dataset": str(results),
         "tier": tables.tier_of(frame),
         "pushes": len(frame),
-        "controller": controller_variants(frame, manifest),
-        "config_sha256": manifest["config_sha256"],
-        "source": manifest.get("source", ""),
-        "versions": ", ".join(f"{k} {v}" for k, v in manifest.get("versions", {}).items() if v),
-        "device": "{platform} ({kind}) x{count}".format(**manifest.get("device", {"platform": "?", "kind": "?",
-                                                                                    "count": 1})),
-        "grid": (f"{len(grid['directions_deg'])} directions x {len(grid['forces_n'])} forces x "
-                 f"{len(grid['durations_s'])} durations x {max(1, len(grid['heights_m']))} heights; "
-                 f"models {', '.join(m['name'] for m in cfg['models'])}; scenes "
-                 f"{', '.join(s['name'] for s in cfg['scenes'])}; planner variants "
-                 f"{', '.join(planners) or 'default'}"),
+        "controller": controller_variants(frame, cfg),
+        "config_sha256": cfg.sha256,
+        "source": cfg.source,
+        "versions": ", ".join(f"{k} {v}" for k, v in manifest.versions.items() if v),
+        "device": "{platform} ({kind}) x{count}".format(**device),
+        "grid": (f"{len(grid.directions_deg)} directions x {len(grid.forces_n)} forces x "
+                 f"{len(grid.durations_s)} durations x {max(1, len(grid.heights_m))} heights; "
+                 f"models {', '.join(m.name for m in cfg.models)}; scenes "
+                 f"{', '.join(s.name for s in cfg.scenes)}; planner variants "
+                 f"{', '.join(v.name for v in cfg.planner_variants) or 'default'}"),
         "generated": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
     }
 

@@ -26,6 +26,9 @@ import tempfile
 
 import numpy as np
 
+from mjxfall.report.sections import Image, Section
+from mjxfall.sweep.config import ResolvedSweep, model_spec_path
+
 FRAMES = 6
 WIDTH, HEIGHT = 320, 240
 
@@ -123,20 +126,17 @@ def pick_row(frame):
     return frame.iloc[0]
 
 
-def filmstrip_section(frame, manifest: dict):
-    from mjxfall.report.build import Image, Section
+def filmstrip_section(frame, config: ResolvedSweep) -> Section:
+    """The report's filmstrip section: one push of the dataset (``config``: its typed, resolved config) replayed."""
     from mjxfall.sweep.replay import ReplayError, matches_row, replay_push
-    from mjxfall.sweep.sweep_config import ResolvedSweep, model_spec_path
 
     sec = Section("Filmstrip", "One push as MJX simulated it: its shard re-run in MJX with the trajectory "
                   "recorded (the sweep's config, controller variant and batch), each frame's qpos set in MuJoCo "
                   "and rendered with mujoco.Renderer (kinematics only). Top: the baseline (no controller); bottom: "
                   "the controller. Objects are drawn as cylinders.")
     row = pick_row(frame)
-    cfg = manifest["config"]
-    config = ResolvedSweep(data=cfg, sha256=manifest["config_sha256"], source=manifest.get("source") or "")
-    model = next((i for i, m in enumerate(cfg["models"]) if m["name"] == str(row.get("model", ""))), 0)
-    scene = next((s for s in cfg["scenes"] if s["name"] == str(row.get("scene", ""))), cfg["scenes"][0])
+    model = next((i for i, m in enumerate(config.models) if m.name == str(row.get("model", ""))), 0)
+    scene = next((s for s in config.scenes if s.name == str(row.get("scene", ""))), config.scenes[0])
     try:
         spec = model_spec_path(config, model)
     except Exception as exc:  # a spec not on this machine: say so, keep the report
@@ -154,7 +154,8 @@ def filmstrip_section(frame, manifest: dict):
                          f"{row['controller_status']}; a different device or version): the frames show the re-run.")
     rows = {f"baseline ({replay.baseline_status})": replay.baseline_qpos,
             f"controller {replay.variant} ({replay.controller_status})": replay.controller_qpos}
-    png, note = try_render(str(spec), rows, replay.times, scene["objects"], timeout=180.0)
+    objects = [o.model_dump() for o in scene.objects]  # JSON for the rendering subprocess
+    png, note = try_render(str(spec), rows, replay.times, objects, timeout=180.0)
     if png is None:
         sec.notes.append("No filmstrip: no OpenGL backend for mujoco.Renderer on this machine (" + note + "). "
                          "Install Debian's libosmesa6 and PyOpenGL and set MUJOCO_GL=osmesa, or use MUJOCO_GL=egl "

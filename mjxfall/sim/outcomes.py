@@ -401,7 +401,12 @@ class Readout:
       hits: the state's ObjectHits.
       approach_speed: (N,) m/s, each object's deepest sphere's speed towards it.
       energy: J, the robot's kinetic energy.
-      resting: bool, the rest test holds (CoM and trunk nearly still, past the push).
+      trunk_rot: (3, 3) the trunk body's world orientation.
+      settled: bool, past the push (the rest test may hold).
+      resting: bool, the rest test holds at this step: settled, and the CoM
+        and the trunk within the rest tolerances of where the current rest
+        window began (set by :func:`monitor_step`; False from
+        :func:`read_state`).
       standing: bool, a sole on the floor and the CoM height within the
         standing band of nominal.
     """
@@ -412,6 +417,8 @@ class Readout:
     hits: ObjectHits
     approach_speed: jax.Array
     energy: jax.Array
+    trunk_rot: jax.Array
+    settled: jax.Array
     resting: jax.Array
     standing: jax.Array
 
@@ -433,6 +440,8 @@ class Monitor:
       hit_objects: (N,) bool, every object hit so far.
       diverged: bool, a non-finite or runaway state occurred.
       rest_steps: int32, consecutive monitored steps at rest so far.
+      rest_com: (3,) m, rest_rot: (3, 3), the CoM and trunk orientation where
+        the current rest window began (NaN before any).
       at_rest: bool, the last ``rest_steps`` reached the rest time.
       standing: bool, the last monitored state was standing (``Readout``).
       end_time: s, the time of the last monitored state (NaN before any).
@@ -451,6 +460,8 @@ class Monitor:
     hit_objects: jax.Array
     diverged: jax.Array
     rest_steps: jax.Array
+    rest_com: jax.Array
+    rest_rot: jax.Array
     at_rest: jax.Array
     standing: jax.Array
     end_time: jax.Array
@@ -475,6 +486,8 @@ def init_monitor(n_objects: int, dtype=jnp.float32) -> Monitor:
         hit_objects=jnp.zeros((n_objects,), bool),
         diverged=false,
         rest_steps=jnp.zeros((), jnp.int32),
+        rest_com=jnp.full((3,), jnp.nan, dtype),
+        rest_rot=jnp.full((3, 3), jnp.nan, dtype),
         at_rest=false,
         standing=false,
         end_time=nan,
@@ -494,11 +507,16 @@ def update_monitor(mon: Monitor, r: Readout, active, rest_steps_needed: int) -> 
     """
     first_touch = active & ~mon.touched & r.touchdown
     rest_steps = jnp.where(r.resting, mon.rest_steps + 1, 0).astype(jnp.int32)
+    # A step that is not at rest starts a new rest window where the robot is now.
+    rest_com = jnp.where(active & ~r.resting, r.com, mon.rest_com)
+    rest_rot = jnp.where(active & ~r.resting, r.trunk_rot, mon.rest_rot)
     new = mon.replace(
         touched=mon.touched | first_touch,
         touchdown_time=jnp.where(first_touch, r.time, mon.touchdown_time),
         touchdown_com=jnp.where(first_touch, r.com, mon.touchdown_com),
         rest_steps=jnp.where(active, rest_steps, mon.rest_steps),
+        rest_com=rest_com,
+        rest_rot=rest_rot,
         at_rest=jnp.where(active, rest_steps >= rest_steps_needed, mon.at_rest),
         standing=jnp.where(active, r.standing, mon.standing),
         end_time=jnp.where(active, r.time, mon.end_time),
@@ -549,9 +567,6 @@ def read_state(m, dk, robot, tables: GeomTables, objects: jax.Array, config, set
     centres = sphere_centres(dk.geom_xpos, dk.geom_xmat, tables)
     hits = hits_from_centres(centres, objects, tables, floor_z)
     speeds = approach_speeds(dk, centres, objects, hits, tables, np.asarray(robot.mj_model.body_rootid))
-    vel = mjx_state.com_velocity(dk, robot)
-    spin = safe_norm(dk.cvel[robot.trunk_body, :3])
-    resting = (dk.time >= settle_from) & (safe_norm(vel) < config.rest_speed) & (spin < config.rest_angular_speed)
     soles, axes = mjx_state.sole_frames(dk, robot)
     on_soles = jnp.any(mjx_state.contact_from_frames(soles, axes, robot, config.contact_height_tol,
                                                      config.contact_tilt_tol))
@@ -564,9 +579,23 @@ def read_state(m, dk, robot, tables: GeomTables, objects: jax.Array, config, set
         hits=hits,
         approach_speed=speeds,
         energy=kinetic_energy(m, dk),
-        resting=resting,
+        trunk_rot=dk.xmat[robot.trunk_body],
+        settled=dk.time >= settle_from,
+        resting=jnp.zeros((), bool),
         standing=on_soles & upright & ~(low_com | on_floor),
     )
+
+
+def rotation_angle(rot_a: jax.Array, rot_b: jax.Array) -> jax.Array:
+    """Angle (rad) of the rotation between two orientations (3, 3): from the trace of ``rot_a^T rot_b``.
+
+    Uses ``atan2(|axis|, cos)`` (the skew part's norm against the trace), which is accurate near 0, where the
+    rest test needs it, unlike ``acos`` of the trace; NaN in, NaN out.
+    """
+    rel = rot_a.T @ rot_b
+    cos = 0.5 * (jnp.trace(rel) - 1.0)
+    skew = jnp.stack([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
+    return jnp.arctan2(0.5 * safe_norm(skew), cos)
 
 
 def monitor_step(m, dk, dx_next, mon: Monitor, active, robot, tables: GeomTables, objects, config, settle_from):
@@ -574,11 +603,17 @@ def monitor_step(m, dk, dx_next, mon: Monitor, active, robot, tables: GeomTables
 
     Reads the state the controller saw (``dk``, time t), folds it into the
     monitor, checks the next state ``dx_next`` for divergence (a non-finite
-    ``qpos``/``qvel`` or any speed above ``config.max_speed``) and decides
-    whether the environment is finished: diverged, at rest (the rest test
-    held for ``config.rest_steps`` steps in a row, fallen or standing), or
-    at the cap ``config.n_steps * dt``. Hits are checked every step until
-    then, so a body that rolls into an object after touchdown is a hit.
+    ``qpos``/``qvel`` or any speed above ``max_speed``) and decides whether
+    the environment is finished: diverged, at rest, or at the cap
+    ``config.n_steps * dt``. Hits are checked every step until then, so a
+    body that rolls into an object after touchdown is a hit.
+
+    **At rest** (fallen or standing): after the push, the CoM stayed within
+    ``config.rest_radius`` of where it was, and the trunk turned less than
+    ``config.rest_angle``, for ``config.rest_steps`` steps in a row. A
+    displacement test rather than a speed test: a robot that stands but
+    vibrates on its soles (speeds of 0.1-0.2 m/s, millimetres of motion)
+    is at rest; one still tipping or sliding leaves the ball.
 
     Returns:
       (monitor, advance: bool, keep the new state (active and finite),
@@ -586,7 +621,10 @@ def monitor_step(m, dk, dx_next, mon: Monitor, active, robot, tables: GeomTables
     """
     dt = float(robot.mj_model.opt.timestep)
     r = read_state(m, dk, robot, tables, objects, config, settle_from)
-    mon = update_monitor(mon, r, active, config.rest_steps)
+    moved = safe_norm(r.com - mon.rest_com)
+    turned = rotation_angle(mon.rest_rot, r.trunk_rot)
+    still = (moved <= config.rest_radius) & (turned <= config.rest_angle)  # False against the NaN start
+    mon = update_monitor(mon, r.replace(resting=r.settled & still), active, config.rest_steps)
     finite = jnp.all(jnp.isfinite(dx_next.qpos)) & jnp.all(jnp.isfinite(dx_next.qvel))
     bounded = jnp.all(jnp.abs(jnp.where(jnp.isfinite(dx_next.qvel), dx_next.qvel, 0.0)) <= config.max_speed)
     diverged_now = active & ~(finite & bounded)

@@ -30,9 +30,10 @@ environments:
 6. **Monitor** (``mjxfall.sim.outcomes.monitor_step``, shared with pass 2):
    object hits, touchdown, the hit's severity and the rest test every step.
    A rollout **runs to rest**: it goes on after touchdown until the robot
-   is at rest (CoM slower than ``rest_speed`` and trunk turning slower than
-   ``rest_angular_speed`` for ``rest_steps`` steps in a row, after the push)
-   or the hard cap ``n_steps``, with hits checked every step until then.
+   is at rest (the CoM within ``rest_radius`` and the trunk within
+   ``rest_angle`` of where they were, for ``rest_steps`` steps in a row,
+   after the push) or the hard cap ``n_steps``, with hits checked every
+   step until then.
    An environment is frozen (its state kept, nothing more recorded) from
    then on, or when it diverges: a non-finite ``qpos``/``qvel`` or any speed
    above ``max_speed``; the last finite state is kept with ``jnp.where``, so
@@ -91,9 +92,9 @@ class RolloutConfig:
         (m, rad; ``mjxfall.sim.mjx_state``).
       floor_tol: a non-foot geom this close to the floor (m) is a touchdown.
       max_speed: any |qvel| entry above this (m/s or rad/s) counts as diverged.
-      rest_speed: m/s; at rest: the CoM slower than this ...
-      rest_angular_speed: rad/s; ... and the trunk turning slower than this,
-        for ``rest_steps`` steps in a row, after the push.
+      rest_radius: m; at rest: the CoM stays within this distance ...
+      rest_angle: rad; ... and the trunk within this rotation of where they
+        were, for ``rest_steps`` steps in a row, after the push.
       standing_band: standing: a sole on the floor and the CoM height within
         this fraction of its nominal height.
       n_steps: scan length: the hard cap ``max_time / dt`` (static). A
@@ -113,8 +114,8 @@ class RolloutConfig:
     contact_tilt_tol: jax.Array
     floor_tol: jax.Array
     max_speed: jax.Array
-    rest_speed: jax.Array
-    rest_angular_speed: jax.Array
+    rest_radius: jax.Array
+    rest_angle: jax.Array
     standing_band: jax.Array
     n_steps: int = _struct.static_field(default=700)
     rest_steps: int = _struct.static_field(default=40)
@@ -126,9 +127,9 @@ class RolloutConfig:
 
 #: Default hard cap beyond the horizon, s (DESIGN 3.9: at least horizon + 1.5 s).
 CAP_BEYOND_HORIZON = 1.5
-#: Default rest test: CoM speed (m/s), trunk angular speed (deg/s), held this long (s).
-REST_SPEED = 0.02
-REST_ANGULAR_SPEED_DEG = 5.0
+#: Default rest test: the CoM within this radius (m) and the trunk within this rotation (deg), this long (s).
+REST_RADIUS = 0.01
+REST_ANGLE_DEG = 2.0
 REST_TIME = 0.2
 #: Default standing band: the CoM height within this fraction of nominal.
 STANDING_BAND = 0.15
@@ -144,8 +145,8 @@ def make_rollout_config(
     contact_tilt_deg: float = math.degrees(mjx_state.CONTACT_TILT_TOL),
     floor_tol: float = outcomes.FLOOR_TOL,
     max_speed: float = 1.0e3,
-    rest_speed: float = REST_SPEED,
-    rest_angular_speed_deg: float = REST_ANGULAR_SPEED_DEG,
+    rest_radius: float = REST_RADIUS,
+    rest_angle_deg: float = REST_ANGLE_DEG,
     rest_time: float = REST_TIME,
     standing_band: float = STANDING_BAND,
     planner: Optional[PlannerConfig] = None,
@@ -171,8 +172,8 @@ def make_rollout_config(
         contact_tilt_tol=f32(math.radians(contact_tilt_deg)),
         floor_tol=f32(floor_tol),
         max_speed=f32(max_speed),
-        rest_speed=f32(rest_speed),
-        rest_angular_speed=f32(math.radians(rest_angular_speed_deg)),
+        rest_radius=f32(rest_radius),
+        rest_angle=f32(math.radians(rest_angle_deg)),
         standing_band=f32(standing_band),
         n_steps=int(math.ceil(max_time / timestep - 1e-6)),
         rest_steps=max(1, int(round(rest_time / timestep))),

@@ -5,6 +5,9 @@ not depend on the backend. :func:`run_sweep` is the whole command: check the
 output folder, write the manifest, skip finished shards (resume), run the
 rest with a progress bar (pushes/s and ETA over the shards that did not
 compile; compile time reported apart) and summarise.
+
+The dataset folder is a :class:`DatasetFolder` passed in (``mjxfall.store.Dataset``,
+which the CLI makes): the sweep layer does not import the store.
 """
 
 from __future__ import annotations
@@ -13,12 +16,12 @@ import dataclasses
 import os
 import pathlib
 import time
-from typing import Callable, Optional
+from typing import Callable, Optional, Protocol
 
-from mjxfall import store
+from mjxfall.sweep.config import ResolvedSweep
 from mjxfall.sweep.devices import CACHE_ENV
-from mjxfall.sweep.grid import Shard, plan_shards, total_pushes
-from mjxfall.sweep.sweep_config import ResolvedSweep
+from mjxfall.sweep.grid import Shard, plan_shards
+from mjxfall.sweep.runner import ShardSink
 
 BACKENDS = ("local", "ray")
 
@@ -61,33 +64,48 @@ class SweepStats:
             self.steady_pushes += pushes
 
 
-def pending_shards(config: ResolvedSweep, out) -> tuple[list[Shard], list[Shard]]:
+class DatasetFolder(ShardSink, Protocol):
+    """The output folder of a sweep (``mjxfall.store.Dataset``): shards (:class:`~mjxfall.sweep.runner.ShardSink`)
+    plus the folder checks and the manifest."""
+
+    path: pathlib.Path
+
+    def check(self, config: ResolvedSweep, force: bool = False) -> str:
+        """Whether the folder is "new", to "resume" or to "replace" (writing nothing); raises where it cannot
+        take this config."""
+
+    def prepare(self, config: ResolvedSweep, force: bool = False) -> str:
+        """Make the folder ready (old dataset removed with ``force``, stale temporaries) and write the manifest."""
+
+
+def pending_shards(config: ResolvedSweep, dataset: ShardSink) -> tuple[list[Shard], list[Shard]]:
     """(all shards, the ones without a finished file of this config)."""
     shards = plan_shards(config)
-    todo = [s for s in shards if not store.shard_done(out, s.relpath, config.sha256)]
+    todo = [s for s in shards if not dataset.done(config, s)]
     return shards, todo
 
 
-def run_local(config: ResolvedSweep, todo: list[Shard], out, on_done: Callable[[Shard, dict], None]) -> None:
+def run_local(config: ResolvedSweep, todo: list[Shard], dataset: ShardSink,
+              on_done: Callable[[Shard, dict], None]) -> None:
     from mjxfall.sweep import runner
 
     # Testing hook: seconds to wait after each shard (the interruption test kills a sweep part-way).
     delay = float(os.environ.get("MJXFALL_SHARD_DELAY_S", "0") or 0)
     for shard in todo:
-        runner.run_shard(config, shard, out)
+        runner.run_shard(config, shard, dataset)
         on_done(shard, dict(runner.LAST_TIMING))
         if delay > 0:
             time.sleep(delay)
 
 
-def _ray_task(config: ResolvedSweep, shard: Shard, out: str):
+def _ray_task(config: ResolvedSweep, shard: Shard, dataset: ShardSink):
     from mjxfall.sweep import runner
 
-    path = runner.run_shard(config, shard, out)
+    path = runner.run_shard(config, shard, dataset)
     return str(path), dict(runner.LAST_TIMING)
 
 
-def run_ray(config: ResolvedSweep, todo: list[Shard], out, on_done: Callable[[Shard, dict], None],
+def run_ray(config: ResolvedSweep, todo: list[Shard], dataset: ShardSink, on_done: Callable[[Shard, dict], None],
             address: Optional[str] = None, num_cpus: Optional[int] = None) -> None:
     """Run the shards as Ray tasks (one CPU each) on ``ray.init(address)`` (a local cluster by default)."""
     import ray
@@ -104,8 +122,7 @@ def run_ray(config: ResolvedSweep, todo: list[Shard], out, on_done: Callable[[Sh
         started = True
     try:
         task = ray.remote(num_cpus=1, max_retries=2)(_ray_task)
-        out = str(pathlib.Path(out).resolve())
-        refs = {task.remote(config, shard, out): shard for shard in todo}
+        refs = {task.remote(config, shard, dataset): shard for shard in todo}
         pending = list(refs)
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
@@ -117,25 +134,25 @@ def run_ray(config: ResolvedSweep, todo: list[Shard], out, on_done: Callable[[Sh
             ray.shutdown()
 
 
-def run_sweep(config: ResolvedSweep, out, *, force: bool = False, backend: str = "local", progress: bool = True,
-              console=None, ray_address: Optional[str] = None, ray_num_cpus: Optional[int] = None) -> SweepStats:
-    """Run (or resume) a sweep into the dataset folder ``out``.
+def run_sweep(config: ResolvedSweep, dataset: DatasetFolder, *, force: bool = False, backend: str = "local",
+              progress: bool = True, console=None, ray_address: Optional[str] = None,
+              ray_num_cpus: Optional[int] = None) -> SweepStats:
+    """Run (or resume) a sweep into a dataset folder (``mjxfall.store.Dataset(out)``).
 
     Raises:
-      store.StoreError: ``out`` holds another config's dataset (without
-        ``force``), or is not a dataset folder.
+      mjxfall.store.StoreError: the folder holds another config's dataset
+        (without ``force``), or is not a dataset folder.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}")
-    out = pathlib.Path(out)
-    store.check_out_dir(out, config, force)
+    dataset.check(config, force)
     from mjxfall.sweep.runner import enable_compile_cache
 
     enable_compile_cache()
-    store.prepare(out, config, force)
-    shards, todo = pending_shards(config, out)
+    dataset.prepare(config, force)
+    shards, todo = pending_shards(config, dataset)
     stats = SweepStats(total_shards=len(shards), skipped_shards=len(shards) - len(todo),
-                       total_pushes=total_pushes(config))
+                       total_pushes=config.config.n_scenarios)
     remaining = sum(s.size for s in todo)
     start = time.perf_counter()
 
@@ -166,9 +183,9 @@ def run_sweep(config: ResolvedSweep, out, *, force: bool = False, backend: str =
             bar.update(task, advance=shard.size, **fields)
 
         if backend == "local":
-            run_local(config, todo, out, on_done)
+            run_local(config, todo, dataset, on_done)
         else:
-            run_ray(config, todo, out, on_done, address=ray_address, num_cpus=ray_num_cpus)
+            run_ray(config, todo, dataset, on_done, address=ray_address, num_cpus=ray_num_cpus)
     stats.wall_s = time.perf_counter() - start
     return stats
 
@@ -180,4 +197,4 @@ def _fmt_time(seconds: float) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
-__all__ = ["BACKENDS", "SweepStats", "pending_shards", "run_local", "run_ray", "run_sweep"]
+__all__ = ["BACKENDS", "DatasetFolder", "SweepStats", "pending_shards", "run_local", "run_ray", "run_sweep"]

@@ -1,21 +1,83 @@
-"""Validated TOML configs: the boundary where user input becomes arrays.
+"""Validated TOML configs, and the typed resolved config of a sweep: the boundary where user input becomes data.
 
-Every error is a ``ConfigError`` whose message is one line naming the file
-and the field, e.g. ``sweeps/x.toml: scene.objects[2].radius: must be > 0``.
-Inside the package, configs are trusted.
+Two kinds of file are read here, both validated with one-line
+``ConfigError``s naming the file and the field (e.g.
+``sweeps/x.toml: scene.objects[2].radius: must be > 0``); inside the package
+configs are trusted.
+
+**Scene files** (:func:`load_scene`, :class:`SceneFile`; see
+``sweeps/figure1_scene.toml``): ``[scene]`` with ``[[scene.objects]]``,
+optional ``[robot]`` (the planner's robot circle and height) and
+``[planner]`` (:class:`PlannerSettings`).
+
+**Sweep files** (:func:`load_sweep`, :class:`SweepFile`; see
+``sweeps/quick.toml``) have five tables:
+
+``[sweep]``
+  ``name`` (str), ``tier`` (``plan`` | ``validate`` | ``oracle``),
+  ``chunk_size`` (pushes per shard, 1-65536, or ``"auto"``: sized from device
+  memory; a multiple of the local device count), ``seed`` (int >= 0: draws
+  the optional jitter of the push axes).
+``[grid]``
+  The push axes: ``directions_deg``, ``forces_n``, ``durations_s``,
+  ``heights_m`` (each a list or ``{start, stop, step}`` with ``stop``
+  excluded; ``heights_m`` empty or absent = the model's CoM height),
+  ``direction_jitter_deg`` and ``force_jitter_n`` (uniform noise of that
+  half-width per push, from ``seed``); ``scenes`` (scene files, whose
+  ``[scene]`` table is used, or inline ``{name, reach_factor, objects}``
+  tables of the same schema); ``models`` (robot spec TOML files, default the
+  bundled ``models/asimo_like.toml``); ``planner_variants`` (a list of
+  ``{name, <any [planner] key>...}`` tables overriding ``[planner]``);
+  ``controller_variants`` (an ablation of the MJX tiers' controller).
+``[planner]``
+  The planner settings of scene files (:class:`PlannerSettings`).
+``[rollout]``
+  MJX settings of the validate and oracle tiers: ``horizon_s`` (a fall is
+  expected by then), ``max_time_s`` (the hard cap, default ``horizon_s +
+  1.5``: every rollout runs on to rest or to it), the rest test
+  ``rest_radius_m``, ``rest_angle_deg``, ``rest_time_s``, the
+  standing band ``standing_band`` and ``max_inclination_deg``.
+``[controller]``
+  ``variant``: ``placement`` | ``partial`` | ``all``, the controller of the
+  validate and oracle tiers (``grid.controller_variants`` runs an ablation instead).
+
+Relative paths are looked up next to the sweep file, then in the current
+folder, then in the project folder (where ``models/`` lives).
+
+**The resolved config.** :func:`load_sweep` validates, loads every model and
+scene, and returns a :class:`ResolvedSweep`: a :class:`ResolvedConfig` (frozen
+pydantic models, every default filled in, every axis expanded, the content
+hashes of the model files), its sha256 and the file it came from. The
+runner, grid, replay, backends and report read it by attribute
+(``config.rollout.horizon_s``, ``config.scenes[i].objects``). Its JSON
+(:meth:`ResolvedSweep.json`: ``model_dump(mode="json")`` as canonical JSON)
+is what the dataset's manifest and every shard file record and what the
+sha256 hashes; :meth:`ResolvedSweep.from_manifest` parses it back into the
+same typed model (the report, Ray workers) and checks the hash. Nothing is
+written here.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import math
 import pathlib
+import re
 import tomllib
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal, Optional, Union
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from mjxfall.robot import asimo_like_params
+
+PROJECT_ROOT = pathlib.Path(__file__).resolve().parents[2]
+DEFAULT_MODEL = "models/asimo_like.toml"
+MAX_PUSHES = 20_000_000
+TIERS = ("plan", "validate", "oracle")
+_NAME = re.compile(r"^[A-Za-z0-9_.+-]{1,64}$")
 
 
 class ConfigError(ValueError):
@@ -26,113 +88,6 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=False)
 
 
-Metres = Annotated[float, Field(allow_inf_nan=False)]
-PositiveMetres = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-
-
-class SceneObject(_Strict):
-    """A vertical cylinder standing near the robot (position relative to the CoM ground projection)."""
-
-    name: str = ""
-    x: Metres
-    y: Metres
-    radius: PositiveMetres
-    height: PositiveMetres = 1.0
-
-
-class RobotDims(_Strict):
-    """Robot circle radius and height used for the safe regions, m."""
-
-    radius: PositiveMetres = Field(default_factory=lambda: float(asimo_like_params().robot_radius))
-    height: PositiveMetres = Field(default_factory=lambda: float(asimo_like_params().height))
-
-
-class Scene(_Strict):
-    """Objects around the robot and the reach rule of DESIGN 3.1."""
-
-    name: str = "scene"
-    reach_factor: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.5
-    objects: list[SceneObject] = Field(default_factory=list)
-
-    def object_array(self) -> np.ndarray:
-        """(N, 3) float32 rows ``[x, y, r]``, the kernels' input."""
-        rows = [[o.x, o.y, o.radius] for o in self.objects]
-        return np.asarray(rows, dtype=np.float32).reshape(-1, 3)
-
-
-def _default(name):
-    from mjxfall.kernels.planner import PLANNER_DEFAULTS
-
-    value = PLANNER_DEFAULTS[name]
-    return list(value) if isinstance(value, tuple) else value
-
-
-class PlannerSettings(_Strict):
-    """The ``[planner]`` table: candidate grid, score weight, triggers, time grid.
-
-    Units at this boundary are degrees, metres and seconds; the defaults are
-    ``mjxfall.kernels.planner.PLANNER_DEFAULTS``.
-    """
-
-    step_radii: list[PositiveMetres] = Field(default_factory=lambda: _default("step_radii"), min_length=1)
-    step_angles_deg: list[Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)]] = Field(
-        default_factory=lambda: _default("step_angles_deg"), min_length=1
-    )
-    w1: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = _default("w1")
-    fall_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] = _default("fall_margin")
-    inclination_limit_deg: Annotated[float, Field(gt=0, lt=90, allow_inf_nan=False)] = _default(
-        "inclination_limit_deg"
-    )
-    collinear_window: Annotated[int, Field(ge=3, le=50)] = _default("collinear_window")
-    collinear_tolerance: Annotated[float, Field(gt=0, allow_inf_nan=False)] = _default("collinear_tolerance")
-    control_time_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] = _default("control_time_limit")
-    control_period: Annotated[float, Field(gt=0, allow_inf_nan=False)] = _default("control_period")
-    dt: Annotated[float, Field(gt=0, le=0.05, allow_inf_nan=False)] = _default("dt")
-    horizon: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = _default("horizon")
-
-    @model_validator(mode="after")
-    def _time_grid(self):
-        stride = self.control_period / self.dt
-        if abs(stride - round(stride)) > 1e-6 or round(stride) < 1:
-            raise _FieldError(("planner", "control_period"), f"must be a whole multiple of planner.dt = {self.dt} s")
-        return self
-
-    def to_config(self, reach_factor: float = 1.5):
-        """The kernels' PlannerConfig (radians inside)."""
-        from mjxfall.kernels.planner import make_planner_config
-
-        return make_planner_config(**self.model_dump(), reach_factor=reach_factor)
-
-
-class SceneFile(_Strict):
-    """A scene TOML file: ``[scene]`` with ``[[scene.objects]]``, optional ``[robot]`` and ``[planner]``."""
-
-    scene: Scene
-    robot: RobotDims = Field(default_factory=RobotDims)
-    planner: PlannerSettings = Field(default_factory=PlannerSettings)
-
-    def robot_params(self):
-        """The ASIMO-like planner parameters with this file's robot circle and height."""
-        import jax.numpy as jnp
-
-        base = asimo_like_params()
-        return base.replace(
-            leg_spread=jnp.float32(2 * self.robot.radius), height=jnp.float32(self.robot.height)
-        )
-
-    @model_validator(mode="after")
-    def _objects_clear_of_robot(self):
-        for i, obj in enumerate(self.scene.objects):
-            gap = math.hypot(obj.x, obj.y) - obj.radius
-            if gap <= self.robot.radius:
-                raise _FieldError(
-                    ("scene", "objects", i),
-                    f"object overlaps the robot's footprint (its edge is {gap:.3f} m from the CoM, "
-                    f"the robot circle has radius {self.robot.radius:.3f} m)",
-                )
-        return self
-
-
 class _FieldError(ValueError):
     """Raised from validators to name a field precisely."""
 
@@ -140,6 +95,10 @@ class _FieldError(ValueError):
         super().__init__(message)
         self.loc = loc
         self.message = message
+
+
+# --------------------------------------------------------------------------
+# Reading and validating files
 
 
 def format_location(loc: tuple) -> str:
@@ -153,7 +112,7 @@ def format_location(loc: tuple) -> str:
     return out or "<root>"
 
 
-def _one_line(path: pathlib.Path, error: ValidationError) -> str:
+def _one_line(path: pathlib.Path | str, error: ValidationError) -> str:
     parts = []
     for item in error.errors():
         ctx_error = (item.get("ctx") or {}).get("error")
@@ -188,9 +147,678 @@ def validate(model: type[BaseModel], data: dict[str, Any], path: str | pathlib.P
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(_one_line(pathlib.Path(path), exc)) from None
+        raise ConfigError(_one_line(path, exc)) from None
+
+
+# --------------------------------------------------------------------------
+# Scene files
+
+
+Metres = Annotated[float, Field(allow_inf_nan=False)]
+PositiveMetres = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class SceneObject(_Strict):
+    """A vertical cylinder standing near the robot (position relative to the CoM ground projection)."""
+
+    name: str = ""
+    x: Metres
+    y: Metres
+    radius: PositiveMetres
+    height: PositiveMetres = 1.0
+
+
+class RobotDims(_Strict):
+    """Robot circle radius and height used for the safe regions, m."""
+
+    radius: PositiveMetres = Field(default_factory=lambda: float(asimo_like_params().robot_radius))
+    height: PositiveMetres = Field(default_factory=lambda: float(asimo_like_params().height))
+
+
+class Scene(_Strict):
+    """Objects around the robot and the reach rule of DESIGN 3.1."""
+
+    name: str = "scene"
+    reach_factor: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.5
+    objects: list[SceneObject] = Field(default_factory=list)
+
+    def object_array(self) -> np.ndarray:
+        """(N, 3) float32 rows ``[x, y, r]``, the kernels' input."""
+        return _object_array(self.objects)
+
+
+def _object_array(objects) -> np.ndarray:
+    rows = [[o.x, o.y, o.radius] for o in objects]
+    return np.asarray(rows, dtype=np.float32).reshape(-1, 3)
+
+
+def _default(name):
+    from mjxfall.kernels.planner import PLANNER_DEFAULTS
+
+    return PLANNER_DEFAULTS[name]
+
+
+class PlannerSettings(_Strict):
+    """The ``[planner]`` table: candidate grid, score weight, triggers, time grid.
+
+    Units at this boundary are degrees, metres and seconds; the defaults are
+    ``mjxfall.kernels.planner.PLANNER_DEFAULTS``.
+    """
+
+    step_radii: tuple[PositiveMetres, ...] = Field(default_factory=lambda: _default("step_radii"), min_length=1)
+    step_angles_deg: tuple[Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)], ...] = Field(
+        default_factory=lambda: _default("step_angles_deg"), min_length=1
+    )
+    w1: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = _default("w1")
+    fall_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] = _default("fall_margin")
+    inclination_limit_deg: Annotated[float, Field(gt=0, lt=90, allow_inf_nan=False)] = _default(
+        "inclination_limit_deg"
+    )
+    collinear_window: Annotated[int, Field(ge=3, le=50)] = _default("collinear_window")
+    collinear_tolerance: Annotated[float, Field(gt=0, allow_inf_nan=False)] = _default("collinear_tolerance")
+    control_time_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] = _default("control_time_limit")
+    control_period: Annotated[float, Field(gt=0, allow_inf_nan=False)] = _default("control_period")
+    dt: Annotated[float, Field(gt=0, le=0.05, allow_inf_nan=False)] = _default("dt")
+    horizon: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = _default("horizon")
+
+    @model_validator(mode="after")
+    def _time_grid(self):
+        stride = self.control_period / self.dt
+        if abs(stride - round(stride)) > 1e-6 or round(stride) < 1:
+            raise _FieldError(("planner", "control_period"), f"must be a whole multiple of planner.dt = {self.dt} s")
+        return self
+
+    def to_config(self, reach_factor: float = 1.5):
+        """The kernels' PlannerConfig (radians inside)."""
+        from mjxfall.kernels.planner import make_planner_config
+
+        return make_planner_config(**self.model_dump(include=set(PlannerSettings.model_fields)),
+                                   reach_factor=reach_factor)
+
+
+class SceneFile(_Strict):
+    """A scene TOML file: ``[scene]`` with ``[[scene.objects]]``, optional ``[robot]`` and ``[planner]``."""
+
+    scene: Scene
+    robot: RobotDims = Field(default_factory=RobotDims)
+    planner: PlannerSettings = Field(default_factory=PlannerSettings)
+
+    def robot_params(self):
+        """The ASIMO-like planner parameters with this file's robot circle and height."""
+        import jax.numpy as jnp
+
+        base = asimo_like_params()
+        return base.replace(
+            leg_spread=jnp.float32(2 * self.robot.radius), height=jnp.float32(self.robot.height)
+        )
+
+    @model_validator(mode="after")
+    def _objects_clear_of_robot(self):
+        for i, obj in enumerate(self.scene.objects):
+            gap = math.hypot(obj.x, obj.y) - obj.radius
+            if gap <= self.robot.radius:
+                raise _FieldError(
+                    ("scene", "objects", i),
+                    f"object overlaps the robot's footprint (its edge is {gap:.3f} m from the CoM, "
+                    f"the robot circle has radius {self.robot.radius:.3f} m)",
+                )
+        return self
 
 
 def load_scene(path: str | pathlib.Path) -> SceneFile:
     """Read and validate a scene TOML file."""
     return validate(SceneFile, read_toml(path), path)
+
+
+# --------------------------------------------------------------------------
+# Sweep files
+
+
+class Range(_Strict):
+    """``{start, stop, step}``: start, start + step, ... below stop (stop excluded)."""
+
+    start: float
+    stop: float
+    step: Annotated[float, Field(gt=0)]
+
+    def values(self) -> list[float]:
+        count = max(0, math.ceil((self.stop - self.start) / self.step - 1e-9))
+        return [round(self.start + i * self.step, 12) for i in range(count)]
+
+
+Axis = Union[list[float], Range]
+
+
+class SweepTable(_Strict):
+    """``[sweep]``: name, tier, chunk size (or ``"auto"``) and seed."""
+
+    name: Annotated[str, Field(pattern=_NAME.pattern)] = "sweep"
+    tier: Literal["plan", "validate", "oracle"] = "plan"
+    chunk_size: Union[Annotated[int, Field(ge=1, le=65536)], Literal["auto"]] = 256
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+
+
+class InlineScene(Scene):
+    """A scene given inline: the ``[scene]`` table of a scene file."""
+
+    name: Annotated[str, Field(pattern=_NAME.pattern)] = "scene"
+
+
+class PlannerVariant(PlannerSettings):
+    """A named set of ``[planner]`` settings (a grid axis): ``[planner]`` with one variant's overrides."""
+
+    name: Annotated[str, Field(pattern=_NAME.pattern)]
+
+
+def _axis_values(axis: Axis) -> list[float]:
+    return axis.values() if isinstance(axis, Range) else [float(v) for v in axis]
+
+
+class GridTable(_Strict):
+    """``[grid]``: the push axes, scenes, models, planner and controller variants, as written."""
+
+    directions_deg: Axis = Field(default_factory=lambda: Range(start=0, stop=360, step=30))
+    forces_n: Axis = Field(default_factory=lambda: [300.0, 450.0])
+    durations_s: Axis = Field(default_factory=lambda: [0.1])
+    heights_m: Axis = Field(default_factory=list)
+    direction_jitter_deg: Annotated[float, Field(ge=0, le=180)] = 0.0
+    force_jitter_n: Annotated[float, Field(ge=0)] = 0.0
+    scenes: list[Union[str, InlineScene]] = Field(default_factory=lambda: [InlineScene(name="empty")])
+    models: list[str] = Field(default_factory=lambda: [DEFAULT_MODEL])
+    planner_variants: list[dict[str, Any]] = Field(default_factory=list)
+    controller_variants: list[str] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _check_axes(self):
+        if self.controller_variants:
+            known = _controller_variants()
+            for i, v in enumerate(self.controller_variants):
+                if v not in known:
+                    raise _FieldError(("grid", "controller_variants", i), f"must be one of {', '.join(known)} (got {v!r})")
+            if len(set(self.controller_variants)) != len(self.controller_variants):
+                raise _FieldError(("grid", "controller_variants"), "duplicate names")
+        checks = {
+            "directions_deg": (lambda v: True, "finite degrees"),
+            "forces_n": (lambda v: v > 0, "forces must be > 0 N"),
+            "durations_s": (lambda v: 0 < v <= 2.0, "durations must be in (0, 2] s"),
+            "heights_m": (lambda v: 0 < v <= 5.0, "heights must be in (0, 5] m"),
+        }
+        for name, (ok, what) in checks.items():
+            values = _axis_values(getattr(self, name))
+            if not values and name != "heights_m":
+                raise _FieldError(("grid", name), "empty: the grid needs at least one value")
+            for i, v in enumerate(values):
+                if not math.isfinite(v) or not ok(v):
+                    raise _FieldError(("grid", name, i), f"{what} (got {v})")
+        if self.force_jitter_n >= min(_axis_values(self.forces_n)):
+            raise _FieldError(("grid", "force_jitter_n"), "must be below the smallest force, so forces stay > 0")
+        if not self.scenes:
+            raise _FieldError(("grid", "scenes"), "empty: the grid needs at least one scene")
+        if not self.models:
+            raise _FieldError(("grid", "models"), "empty: the grid needs at least one model")
+        return self
+
+
+def _controller_variants() -> tuple[str, ...]:
+    from mjxfall.sim.controller import CONTROLLER_VARIANTS
+
+    return tuple(CONTROLLER_VARIANTS)
+
+
+class ResolvedRollout(_Strict):
+    """The resolved ``[rollout]`` table: every MJX rollout runs to rest or to the cap ``max_time_s`` (DESIGN 3.9).
+
+    Times in s, distances in m, angles in deg; ``standing_band`` a
+    fraction of the nominal CoM height.
+    """
+
+    horizon_s: float
+    max_time_s: float
+    rest_radius_m: float
+    rest_angle_deg: float
+    rest_time_s: float
+    standing_band: float
+    max_inclination_deg: float
+
+
+class RolloutTable(_Strict):
+    """``[rollout]``, as written (``max_time_s`` optional: :meth:`resolved` fills it in)."""
+
+    horizon_s: Annotated[float, Field(gt=0, le=10)] = 2.0
+    max_time_s: Optional[Annotated[float, Field(gt=0, le=20)]] = None  # default horizon_s + 1.5
+    rest_radius_m: Annotated[float, Field(gt=0, le=0.5)] = 0.01
+    rest_angle_deg: Annotated[float, Field(gt=0, le=45)] = 2.0
+    rest_time_s: Annotated[float, Field(gt=0, le=2)] = 0.2
+    standing_band: Annotated[float, Field(gt=0, lt=1)] = 0.15
+    max_inclination_deg: Annotated[float, Field(gt=0, lt=90)] = 60.0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_margin(cls, values):
+        if isinstance(values, dict) and "touchdown_margin_s" in values:
+            raise _FieldError(("rollout", "touchdown_margin_s"), "no longer used: rollouts run on to rest or to "
+                              "rollout.max_time_s (default horizon_s + 1.5 s); remove it")
+        return values
+
+    @model_validator(mode="after")
+    def _cap(self):
+        if self.max_time_s is not None and self.max_time_s < self.horizon_s + 0.5:
+            raise _FieldError(("rollout", "max_time_s"), f"must be at least horizon_s + 0.5 s = "
+                              f"{self.horizon_s + 0.5:g} s, so falls are seen to rest (got {self.max_time_s:g})")
+        return self
+
+    def resolved(self) -> ResolvedRollout:
+        """Every field set: ``max_time_s`` defaults to ``horizon_s + 1.5``."""
+        out = self.model_dump()
+        if out["max_time_s"] is None:
+            out["max_time_s"] = round(self.horizon_s + 1.5, 9)
+        return ResolvedRollout(**out)
+
+
+class ControllerTable(_Strict):
+    """``[controller]``: the controller variant of the validate and oracle tiers (``grid.controller_variants``
+    overrides it with an ablation)."""
+
+    variant: Literal["placement", "partial", "all"] = "placement"
+
+
+class SweepFile(_Strict):
+    """A sweep TOML file, validated but not resolved (see :func:`load_sweep`)."""
+
+    sweep: SweepTable = Field(default_factory=SweepTable)
+    grid: GridTable = Field(default_factory=GridTable)
+    planner: PlannerSettings = Field(default_factory=PlannerSettings)
+    rollout: RolloutTable = Field(default_factory=RolloutTable)
+    controller: ControllerTable = Field(default_factory=ControllerTable)
+
+
+# --------------------------------------------------------------------------
+# The resolved config (typed; its JSON identifies the dataset)
+
+
+class ResolvedSweepTable(_Strict):
+    """``[sweep]`` resolved: ``chunk_size`` an int (``"auto"`` sized, a multiple of the device count)."""
+
+    name: str
+    tier: Literal["plan", "validate", "oracle"]
+    chunk_size: int
+    seed: int
+
+
+class ResolvedGrid(_Strict):
+    """The push axes expanded to values (deg, N, s, m; ``heights_m`` empty: each model's CoM height), the
+    jitter half-widths (deg, N) and the controller variants (empty: ``controller.variant``, no column)."""
+
+    directions_deg: tuple[float, ...]
+    forces_n: tuple[float, ...]
+    durations_s: tuple[float, ...]
+    heights_m: tuple[float, ...]
+    direction_jitter_deg: float
+    force_jitter_n: float
+    controller_variants: tuple[str, ...]
+
+    @property
+    def n_pushes(self) -> int:
+        """Pushes per (model, scene, planner variant): directions x forces x durations x heights."""
+        return (len(self.directions_deg) * len(self.forces_n) * len(self.durations_s)
+                * max(1, len(self.heights_m)))
+
+
+class ResolvedModel(_Strict):
+    """A robot model of the grid: its spec file (as written in the sweep file), the content hashes of the
+    spec and its MJCF, and the figures the grid and the report need (m, s)."""
+
+    name: str
+    spec: str
+    spec_sha256: str
+    mjcf_sha256: str
+    com_height_m: float
+    robot_radius_m: float
+    height_m: float
+    timestep_s: float
+
+
+class ResolvedScene(_Strict):
+    """A scene of the grid: ``file`` the scene file as written (None: inline), its objects (m)."""
+
+    name: str
+    file: Optional[str]
+    reach_factor: float
+    objects: tuple[SceneObject, ...]
+
+    def object_array(self) -> np.ndarray:
+        """(N, 3) float32 rows ``[x, y, r]``, the kernels' input."""
+        return _object_array(self.objects)
+
+    @property
+    def object_names(self) -> list[str]:
+        return [o.name for o in self.objects]
+
+
+class ResolvedConfig(_Strict):
+    """A sweep with every default filled in and every axis expanded: what a dataset records (its JSON)."""
+
+    format: Literal[1]
+    sweep: ResolvedSweepTable
+    grid: ResolvedGrid
+    models: tuple[ResolvedModel, ...]
+    scenes: tuple[ResolvedScene, ...]
+    planner_variants: tuple[PlannerVariant, ...]
+    rollout: ResolvedRollout
+    controller: ControllerTable
+
+    @property
+    def n_scenarios(self) -> int:
+        """Every scenario of the sweep: pushes x models x scenes x planner variants."""
+        return self.grid.n_pushes * len(self.models) * len(self.scenes) * len(self.planner_variants)
+
+
+def canonical_json(data) -> str:
+    """The JSON that is hashed: sorted keys, no spaces, no NaN."""
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class ResolvedSweep:
+    """A validated sweep, self-contained (no file needs reading again but the models).
+
+    Attributes:
+      config: the typed resolved config (its tables are also reachable here:
+        ``sweep``, ``grid``, ``models``, ``scenes``, ``planner_variants``,
+        ``rollout``, ``controller``).
+      sha256: the hash of :meth:`json`.
+      source: the sweep file it came from.
+
+    Pickled (Ray tasks) as its JSON, which is parsed and checked on the other side.
+    """
+
+    config: ResolvedConfig
+    sha256: str
+    source: str
+
+    # The resolved tables, by attribute.
+    sweep = property(lambda self: self.config.sweep)
+    grid = property(lambda self: self.config.grid)
+    models = property(lambda self: self.config.models)
+    scenes = property(lambda self: self.config.scenes)
+    planner_variants = property(lambda self: self.config.planner_variants)
+    rollout = property(lambda self: self.config.rollout)
+    controller = property(lambda self: self.config.controller)
+
+    @property
+    def tier(self) -> str:
+        return self.config.sweep.tier
+
+    @property
+    def chunk_size(self) -> int:
+        return self.config.sweep.chunk_size
+
+    @property
+    def name(self) -> str:
+        return self.config.sweep.name
+
+    def json_data(self) -> dict:
+        """The config as JSON-able dicts and lists (what the manifest and the shard files record)."""
+        return self.config.model_dump(mode="json")
+
+    def json(self) -> str:
+        """The canonical JSON that :attr:`sha256` hashes."""
+        return canonical_json(self.json_data())
+
+    def with_tier(self, tier: str) -> "ResolvedSweep":
+        if tier not in TIERS:
+            raise ConfigError(f"--tier: must be one of {', '.join(TIERS)} (got {tier!r})")
+        sweep = self.config.sweep.model_copy(update={"tier": tier})
+        return make_resolved(self.config.model_copy(update={"sweep": sweep}), self.source)
+
+    @classmethod
+    def from_json(cls, data: dict | str, sha256: Optional[str] = None, source: str = "",
+                  where: str = "config") -> "ResolvedSweep":
+        """Parse a recorded config (a dict or its JSON text) into the typed model.
+
+        Raises:
+          ConfigError: it does not validate, or its canonical JSON does not
+            hash to ``sha256`` (a config of another mjxfall version).
+        """
+        if isinstance(data, str):
+            data = json.loads(data)
+        try:
+            config = ResolvedConfig.model_validate(data)
+        except ValidationError as exc:
+            raise ConfigError(_one_line(where, exc) + " (a config of another mjxfall version?)") from None
+        resolved = make_resolved(config, source)
+        if sha256 is not None and resolved.sha256 != sha256:
+            raise ConfigError(f"{where}: does not hash to its sha256 {sha256[:12]} (got {resolved.sha256[:12]}; a "
+                              f"config of another mjxfall version?)")
+        return resolved
+
+    @classmethod
+    def from_manifest(cls, manifest: dict, where: str = "manifest") -> "ResolvedSweep":
+        """The config a dataset's manifest (or a shard file's metadata) records, typed and hash-checked."""
+        if not isinstance(manifest, dict) or "config" not in manifest or "config_sha256" not in manifest:
+            raise ConfigError(f"{where}: no config and config_sha256")
+        return cls.from_json(manifest["config"], manifest["config_sha256"], manifest.get("source") or "",
+                             where=f"{where}: config")
+
+    def __reduce__(self):
+        return (_from_pickle, (self.json(), self.sha256, self.source))
+
+
+def _from_pickle(text: str, sha256: str, source: str) -> ResolvedSweep:
+    return ResolvedSweep.from_json(text, sha256, source)
+
+
+def make_resolved(config: ResolvedConfig | dict, source: str) -> ResolvedSweep:
+    """A :class:`ResolvedSweep` of a typed config (or its JSON dict), its sha256 computed."""
+    if not isinstance(config, ResolvedConfig):
+        config = ResolvedConfig.model_validate(config)
+    text = canonical_json(config.model_dump(mode="json"))
+    return ResolvedSweep(config=config, sha256=hashlib.sha256(text.encode()).hexdigest(), source=str(source))
+
+
+def _find(path_text: str, base: pathlib.Path) -> Optional[pathlib.Path]:
+    p = pathlib.Path(path_text).expanduser()
+    if p.is_absolute():
+        return p if p.is_file() else None
+    for root in (base, pathlib.Path.cwd(), PROJECT_ROOT):
+        if (root / p).is_file():
+            return (root / p).resolve()
+    return None
+
+
+def _sha256_file(path: pathlib.Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _resolve_model(path: pathlib.Path, text: str, index: int, base: pathlib.Path) -> tuple[ResolvedModel, pathlib.Path]:
+    """A model of ``grid.models`` and the spec file found for it (not part of the config: the hashes are)."""
+    from mjxfall.robot import RobotSpecError, load_robot
+
+    where = f"{path}: grid.models[{index}]"
+    found = _find(text, base)
+    if found is None:
+        raise ConfigError(f"{where}: no such robot spec file {text!r} (looked next to the sweep file, in the current "
+                          f"folder and in {PROJECT_ROOT})")
+    try:
+        robot = load_robot(None, found)
+    except RobotSpecError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    params = robot.planner_params()
+    name = robot.name
+    if not _NAME.match(name):
+        name = re.sub(r"[^A-Za-z0-9_.+-]", "_", name)[:64] or f"model{index}"
+    model = ResolvedModel(
+        name=name,
+        spec=text,
+        spec_sha256=_sha256_file(found),
+        mjcf_sha256=_sha256_file(pathlib.Path(robot.model_path)),
+        com_height_m=round(float(params.com_height), 6),
+        robot_radius_m=round(float(params.robot_radius), 6),
+        height_m=round(float(params.height), 6),
+        timestep_s=float(robot.mj_model.opt.timestep),
+    )
+    return model, found
+
+
+def _resolve_scene(path: pathlib.Path, item, index: int, base: pathlib.Path) -> ResolvedScene:
+    where = f"{path}: grid.scenes[{index}]"
+    if isinstance(item, str):
+        found = _find(item, base)
+        if found is None:
+            raise ConfigError(f"{where}: no such scene file {item!r}")
+        raw = read_toml(found)
+        extra = sorted(set(raw) - {"scene"})
+        if extra:
+            raise ConfigError(f"{where}: {found.name}: [{extra[0]}] is not used by sweeps (use the sweep's "
+                              f"[planner] and grid.models)")
+        if "scene" not in raw:
+            raise ConfigError(f"{where}: {found.name}: no [scene] table")
+        scene = validate(_SceneOnly, raw, found).scene
+        source = item
+    else:
+        scene, source = item, None
+    if not _NAME.match(scene.name):
+        raise ConfigError(f"{where}.name: must match {_NAME.pattern} (got {scene.name!r})")
+    return ResolvedScene(name=scene.name, file=source, reach_factor=scene.reach_factor, objects=tuple(scene.objects))
+
+
+class _SceneOnly(_Strict):
+    scene: InlineScene
+
+
+#: Device memory one environment needs, bytes, with a 2x margin over what XLA
+#: reported on an H200 (validate tier: 240 KiB peak; planner: 135 KiB).
+BYTES_PER_ENV = {"plan": 300e3, "validate": 600e3, "oracle": 600e3}
+
+
+def _chunk_size(path, value, tier: str) -> int:
+    """``chunk_size`` as an int: "auto" sized from device memory; a multiple of the local device count."""
+    from mjxfall.sweep import devices
+
+    if value == "auto":
+        return devices.auto_chunk_size(BYTES_PER_ENV[tier], max_chunk=65536)
+    n = devices.chunk_multiple()
+    if value % n:
+        raise ConfigError(f"{path}: sweep.chunk_size: {value} is not a multiple of the {n} local devices")
+    return int(value)
+
+
+def load_sweep(path: str | pathlib.Path, tier: Optional[str] = None) -> ResolvedSweep:
+    """Read, validate and resolve a sweep file (``tier`` overrides ``[sweep] tier``).
+
+    Raises:
+      ConfigError: one line naming the file and the field.
+    """
+    path = pathlib.Path(path)
+    raw = read_toml(path)
+    spec = validate(SweepFile, raw, path)
+    if tier is not None and tier not in TIERS:
+        raise ConfigError(f"--tier: must be one of {', '.join(TIERS)} (got {tier!r})")
+    base = path.resolve().parent
+    g = spec.grid
+
+    variants = []
+    base_planner = spec.planner.model_dump()
+    for i, over in enumerate(g.planner_variants or [{"name": "default"}]):
+        try:
+            variants.append(PlannerVariant.model_validate({**base_planner, **over}))
+        except ValidationError as exc:
+            msg = _one_line(path, exc).split(": ", 1)[1]
+            raise ConfigError(f"{path}: grid.planner_variants[{i}].{msg}") from None
+    _unique(path, "grid.planner_variants", [v.name for v in variants])
+
+    found = [_resolve_model(path, text, i, base) for i, text in enumerate(g.models)]
+    models = [m for m, _ in found]
+    _unique(path, "grid.models", [m.name for m in models])
+    scenes = [_resolve_scene(path, item, i, base) for i, item in enumerate(g.scenes)]
+    _unique(path, "grid.scenes", [s.name for s in scenes])
+    for m in models:
+        for i, s in enumerate(scenes):
+            for j, o in enumerate(s.objects):
+                gap = math.hypot(o.x, o.y) - o.radius
+                if gap <= m.robot_radius_m:
+                    raise ConfigError(
+                        f"{path}: grid.scenes[{i}].objects[{j}]: object '{o.name}' overlaps the footprint of model "
+                        f"'{m.name}' (its edge is {gap:.3f} m from the CoM, the robot circle has radius "
+                        f"{m.robot_radius_m:.3f} m)"
+                    )
+
+    tier = tier or spec.sweep.tier
+    grid = ResolvedGrid(
+        directions_deg=_axis_values(g.directions_deg),
+        forces_n=_axis_values(g.forces_n),
+        durations_s=_axis_values(g.durations_s),
+        heights_m=_axis_values(g.heights_m),
+        direction_jitter_deg=g.direction_jitter_deg,
+        force_jitter_n=g.force_jitter_n,
+        controller_variants=g.controller_variants,
+    )
+    config = ResolvedConfig(
+        format=1,
+        sweep=ResolvedSweepTable(name=spec.sweep.name, tier=tier, seed=spec.sweep.seed,
+                                 chunk_size=_chunk_size(path, spec.sweep.chunk_size, tier)),
+        grid=grid,
+        models=models,
+        scenes=scenes,
+        planner_variants=variants,
+        rollout=spec.rollout.resolved(),
+        controller=spec.controller,
+    )
+    if config.n_scenarios > MAX_PUSHES:
+        raise ConfigError(f"{path}: grid: {config.n_scenarios} pushes is more than the limit of {MAX_PUSHES}; "
+                          f"split the sweep")
+    resolved = make_resolved(config, str(path))
+    _SPEC_PATHS[resolved.sha256] = [str(p) for _, p in found]
+    return resolved
+
+
+#: sha256 -> resolved spec paths of the models (this process; other processes re-find them).
+_SPEC_PATHS: dict[str, list[str]] = {}
+
+
+def model_spec_path(config: ResolvedSweep, index: int, base: Optional[pathlib.Path] = None) -> pathlib.Path:
+    """Where model ``index`` of a resolved config lives on this machine (its sha256 checked)."""
+    known = _SPEC_PATHS.get(config.sha256)
+    model = config.models[index]
+    if known:
+        return pathlib.Path(known[index])
+    src = pathlib.Path(config.source).resolve().parent if config.source else pathlib.Path.cwd()
+    found = _find(model.spec, base or src)
+    if found is None or _sha256_file(found) != model.spec_sha256:
+        raise ConfigError(f"model {model.name}: spec {model.spec!r} not found here with sha256 "
+                          f"{model.spec_sha256[:12]}")
+    return found
+
+
+def _unique(path, field, names):
+    seen = set()
+    for i, n in enumerate(names):
+        if n in seen:
+            raise ConfigError(f"{path}: {field}[{i}].name: duplicate name {n!r}")
+        seen.add(n)
+
+
+__all__ = [
+    "ConfigError",
+    "ControllerTable",
+    "PlannerSettings",
+    "PlannerVariant",
+    "ResolvedConfig",
+    "ResolvedGrid",
+    "ResolvedModel",
+    "ResolvedRollout",
+    "ResolvedScene",
+    "ResolvedSweep",
+    "ResolvedSweepTable",
+    "Scene",
+    "SceneFile",
+    "SceneObject",
+    "SweepFile",
+    "TIERS",
+    "load_scene",
+    "load_sweep",
+    "make_resolved",
+    "model_spec_path",
+    "read_toml",
+    "validate",
+]

@@ -14,8 +14,8 @@ import dataclasses
 
 import numpy as np
 
+from mjxfall.sweep.config import ResolvedSweep
 from mjxfall.sweep.plan_tier import PushGrid
-from mjxfall.sweep.sweep_config import ResolvedSweep, grid_size
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,14 +58,14 @@ class Shard:
         return self.hi - self.lo
 
 
-def push_grid(data: dict, model: int = 0) -> PushGrid:
+def push_grid(config: ResolvedSweep, model: int = 0) -> PushGrid:
     """The push axes of a resolved config for one model (heights default to its CoM height), jittered."""
-    g = data["grid"]
-    heights = g["heights_m"] or [data["models"][model]["com_height_m"]]
-    grid = PushGrid.product(g["directions_deg"], g["forces_n"], g["durations_s"], heights)
-    jd, jf = float(g["direction_jitter_deg"]), float(g["force_jitter_n"])
+    g = config.grid
+    heights = g.heights_m or [config.models[model].com_height_m]
+    grid = PushGrid.product(g.directions_deg, g.forces_n, g.durations_s, heights)
+    jd, jf = float(g.direction_jitter_deg), float(g.force_jitter_n)
     if jd > 0 or jf > 0:
-        rng = np.random.default_rng(int(data["sweep"]["seed"]))
+        rng = np.random.default_rng(int(config.sweep.seed))
         n = len(grid)
         d_noise = rng.uniform(-jd, jd, n) if jd > 0 else np.zeros(n)
         f_noise = rng.uniform(-jf, jf, n) if jf > 0 else np.zeros(n)
@@ -75,28 +75,22 @@ def push_grid(data: dict, model: int = 0) -> PushGrid:
 
 def plan_shards(config: ResolvedSweep) -> list[Shard]:
     """Every shard of the sweep, in push_id order (deterministic)."""
-    n = grid_size(config)
+    n = config.grid.n_pushes
     size = config.chunk_size
     out = []
-    for mi, m in enumerate(config.data["models"]):
-        for si, s in enumerate(config.data["scenes"]):
-            for vi, v in enumerate(config.data["planner_variants"]):
+    for mi, m in enumerate(config.models):
+        for si, s in enumerate(config.scenes):
+            for vi, v in enumerate(config.planner_variants):
                 for chunk, lo in enumerate(range(0, n, size)):
-                    out.append(Shard(mi, si, vi, chunk, lo, min(lo + size, n), m["name"], s["name"], v["name"]))
+                    out.append(Shard(mi, si, vi, chunk, lo, min(lo + size, n), m.name, s.name, v.name))
     return out
 
 
 def first_push_id(config: ResolvedSweep, shard: Shard) -> int:
     """push_id of the shard's first push."""
-    n = grid_size(config)
-    n_s = len(config.data["scenes"])
-    n_v = len(config.data["planner_variants"])
-    return ((shard.model * n_s + shard.scene) * n_v + shard.variant) * n + shard.lo
+    n_s = len(config.scenes)
+    n_v = len(config.planner_variants)
+    return ((shard.model * n_s + shard.scene) * n_v + shard.variant) * config.grid.n_pushes + shard.lo
 
 
-def total_pushes(config: ResolvedSweep) -> int:
-    d = config.data
-    return grid_size(config) * len(d["models"]) * len(d["scenes"]) * len(d["planner_variants"])
-
-
-__all__ = ["Shard", "first_push_id", "plan_shards", "push_grid", "total_pushes"]
+__all__ = ["Shard", "first_push_id", "plan_shards", "push_grid"]

@@ -1,8 +1,12 @@
-"""The plan tier: the pendulum planner over a grid of pushes, as a DataFrame.
+"""The plan tier: the pendulum planner over a grid of pushes, and the planner's columns of every tier.
 
-Host side: builds the push grid, runs one jitted, vmapped kernel over
-fixed-size chunks (the last one padded, so one compile serves every chunk),
-and turns the results into one row per push.
+Host side: :class:`PushGrid` (the flattened product of the push axes),
+:func:`run_plan_tier` (one jitted, vmapped kernel over fixed-size chunks, the
+last one padded so that one compile serves every chunk, turned into one row
+per push), and the one place that turns a batch of plans into dataset
+columns: :func:`planner_columns` (every tier: the validate tier calls it on
+the plans of its latched states) and :func:`plan_tier_columns` (the plan
+tier's triggers and plans).
 """
 
 from __future__ import annotations
@@ -67,48 +71,78 @@ def make_plan_kernel(objects, robot: RobotParams, config: PlannerConfig) -> Call
     return jax.jit(jax.vmap(lambda push: plan_push(push, objects, robot, config)))
 
 
+#: Strategy labels by ``Strategy`` value (the ``strategy`` column).
+STRATEGY_LABELS = np.array([s.label for s in Strategy])
+
+
 def _degrees(x):
     return np.degrees(np.asarray(x, dtype=np.float64))
 
 
-def plans_to_frame(result: PushPlan, count: int) -> pd.DataFrame:
-    """One row per push from a batched PushPlan (the first ``count`` rows)."""
-    host = jax.tree.map(lambda a: np.asarray(a)[:count], result)
-    push, trig, plan = host.push, host.trigger, host.plan
+def planner_columns(plan, active, control_time) -> dict:
+    """The planner's columns of a batch of plans (host arrays), masked where there is no plan.
+
+    Args:
+      plan: a batched ``Plan`` (host arrays). active: (B,) bool, the rows
+        with a plan (a fall or control trigger). control_time: (B,) s, the
+        control trigger time from the push start (predicted times are
+        relative to it).
+    """
     cands = plan.candidates
-    labels = np.array([s.label for s in Strategy])
+    score = np.asarray(plan.predicted_score, np.float64)
+    na_score = np.asarray(cands.score[:, 0], np.float64)
+    nan = np.nan
+    return {
+        "n_safe_regions": np.where(active, plan.regions.valid.sum(axis=-1), 0).astype(np.int32),
+        "unavoidable": plan.unavoidable.astype(bool) & active,
+        "strategy": np.where(active, STRATEGY_LABELS[plan.strategy], ""),
+        "chosen_candidate": np.where(active, plan.chosen, -1).astype(np.int32),
+        "step_target_x_m": np.where(active, plan.step_target[:, 0], nan),
+        "step_target_y_m": np.where(active, plan.step_target[:, 1], nan),
+        "predicted_direction_deg": np.where(active, _degrees(plan.predicted_direction), nan),
+        "predicted_time_s": np.where(active, control_time + plan.predicted_time, nan),
+        "predicted_score": np.where(active, score, nan),
+        "predicted_safe": active & (score <= 1.0),
+        "na_direction_deg": np.where(active, _degrees(cands.direction[:, 0]), nan),
+        "na_score": np.where(active, na_score, nan),
+        "na_predicted_safe": active & (na_score <= 1.0),
+        "partial_shaping": plan.partial_shaping.astype(bool) & active,
+        "desired_direction_deg": np.where(active, _degrees(plan.desired_direction), nan),
+        "candidate_direction_deg": list(_degrees(cands.direction).astype(np.float32)),
+        "candidate_score": list(np.asarray(cands.score, np.float32)),
+        "candidate_valid": list(np.asarray(cands.valid, bool) & active[:, None]),
+    }
+
+
+def plan_tier_columns(result: PushPlan, count: int) -> dict:
+    """The plan tier's trigger and planner columns of a batched PushPlan (its first ``count`` rows)."""
+    host = jax.tree.map(lambda a: np.asarray(a)[:count], result)
+    trig = host.trigger
     falls = trig.falls.astype(bool)
-    strategy = np.where(falls, labels[plan.strategy], "")
-    frame = pd.DataFrame(
+    cols = {
+        "fall_triggered": falls,
+        "fall_trigger_time_s": np.where(falls, trig.fall_time, np.nan).astype(np.float64),
+        "control_trigger_time_s": np.where(falls, trig.control_time, np.nan).astype(np.float64),
+        "steady": trig.steady.astype(bool) & falls,
+        "late": trig.late.astype(bool) & falls,
+    }
+    cols.update(planner_columns(host.plan, falls, np.asarray(trig.control_time, np.float64)))
+    return cols
+
+
+def plans_to_frame(result: PushPlan, count: int) -> pd.DataFrame:
+    """One row per push from a batched PushPlan (the first ``count`` rows): the push, then the plan tier's
+    columns (:func:`plan_tier_columns`, as in a plan-tier dataset)."""
+    push = jax.tree.map(lambda a: np.asarray(a)[:count], result.push)
+    return pd.DataFrame(
         {
             "push_direction_deg": _degrees(push.direction),
             "push_force_n": push.force.astype(np.float64),
             "push_duration_s": push.duration.astype(np.float64),
             "push_height_m": push.height.astype(np.float64),
-            "fall_triggered": falls,
-            "fall_trigger_time_s": np.where(falls, trig.fall_time, np.nan),
-            "control_trigger_time_s": np.where(falls, trig.control_time, np.nan),
-            "steady": trig.steady.astype(bool) & falls,
-            "late": trig.late.astype(bool) & falls,
-            "n_safe_regions": plan.regions.valid.sum(axis=-1).astype(np.int32),
-            "unavoidable": plan.unavoidable.astype(bool) & falls,
-            "strategy": strategy,
-            "chosen_candidate": np.where(falls, plan.chosen, -1).astype(np.int32),
-            "step_target_x_m": np.where(falls, plan.step_target[:, 0], np.nan),
-            "step_target_y_m": np.where(falls, plan.step_target[:, 1], np.nan),
-            "predicted_direction_deg": np.where(falls, _degrees(plan.predicted_direction), np.nan),
-            "predicted_time_s": np.where(falls, trig.control_time + plan.predicted_time, np.nan),
-            "predicted_score": np.where(falls, plan.predicted_score, np.nan),
-            "na_direction_deg": np.where(falls, _degrees(cands.direction[:, 0]), np.nan),
-            "na_score": np.where(falls, cands.score[:, 0], np.nan),
-            "partial_shaping": plan.partial_shaping.astype(bool) & falls,
-            "desired_direction_deg": np.where(falls, _degrees(plan.desired_direction), np.nan),
-            "candidate_direction_deg": list(_degrees(cands.direction).astype(np.float32)),
-            "candidate_score": list(cands.score.astype(np.float32)),
-            "candidate_valid": list(cands.valid.astype(bool)),
+            **plan_tier_columns(result, count),
         }
     )
-    return frame
 
 
 def run_plan_tier(

@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjxfall.sweep.config import ResolvedSweep
 from mjxfall.sweep.grid import Shard, first_push_id, plan_shards, push_grid
-from mjxfall.sweep.sweep_config import ResolvedSweep
 
 
 class ReplayError(ValueError):
@@ -68,7 +68,7 @@ def replay_push(config: ResolvedSweep, push_id: int, variant: Optional[str] = No
     """Re-run the shard of ``push_id`` in MJX with ``qpos`` recorded every ``frame_every`` steps.
 
     Args:
-      config: the dataset's resolved config (``load_sweep`` or from its manifest).
+      config: the dataset's resolved config (``load_sweep``, or ``ResolvedSweep.from_manifest``).
       push_id: the row's push_id. variant: the controller variant (default the
         sweep's own, or the first of ``grid.controller_variants``; ``"none"``
         shows the baseline on both sides).
@@ -87,25 +87,26 @@ def replay_push(config: ResolvedSweep, push_id: int, variant: Optional[str] = No
     names, _ = runner.controller_variants(config)
     variant = variant or names[0]
     ctx = runner.context(config, shard.model, shard.scene)
-    grid = push_grid(config.data, shard.model)
+    grid = push_grid(config, shard.model)
     size = config.chunk_size
     pushes = grid.pushes(shard.lo, shard.hi, size)
     objects = runner.scene_objects(config, shard.scene)
     batched = jnp.broadcast_to(jnp.asarray(objects), (size,) + objects.shape)
     planner = ctx.planner_configs[shard.variant]
-    rcfg = runner.rollout_config(config, ctx.robot, planner, record_qpos=True, record_every=frame_every)
+    # Every step recorded (frames taken below): the compiled programs are then the same for any frame rate.
+    rcfg = runner.rollout_config(config, ctx.robot, planner, record_qpos=True, record_every=1)
     val = validate_variants(ctx.mx, ctx.robot, pushes, batched, rcfg, planner, ctx.params, variants=(variant,))[variant]
     val = jax.device_get(val)
     dt = float(ctx.robot.mj_model.opt.timestep)
     step = dt * frame_every
-    base_path = np.asarray(val.pass1.qpos_path[row])
+    base_path = np.asarray(val.pass1.qpos_path[row])[::frame_every]
     n_frames = base_path.shape[0]
     times = np.arange(n_frames) * step
     base_frames = base_path.copy()  # a stopped rollout keeps its last state: the frames after it repeat it
     control_time = float(val.pass1.control_time[row]) if bool(val.control_triggered[row]) else float("nan")
     ctrl_frames = base_frames.copy()
     if variant != "none" and np.isfinite(control_time) and val.pass2.qpos_path is not None:
-        p2 = np.asarray(val.pass2.qpos_path[row])
+        p2 = np.asarray(val.pass2.qpos_path[row])[::frame_every]
         start = int(np.ceil(control_time / step - 1e-6))
         # pass 2's frame j is at control_time + j * step; take the one nearest each frame time after the trigger.
         for f in range(start, n_frames):

@@ -1,10 +1,14 @@
-"""Running shards: ``run_shard(config, shard, out_dir) -> path``, a pure function of its inputs.
+"""Running shards: ``compute_shard(config, shard) -> rows`` and ``run_shard(config, shard, sink) -> path``.
 
 Each shard rebuilds (once per process, cached) the robot, the MJX model and
 the parameters of its (model, planner variant), runs one fixed-size batch
 (the last chunk padded by repeating its last push, so one compiled program
-serves every chunk), turns the results into one row per push and writes its
-Parquet file atomically. Running a shard twice writes the same rows.
+serves every chunk) and turns the results into one row per push
+(:func:`compute_shard`, a pure function of the resolved config and the
+shard: running a shard twice gives the same rows). :func:`run_shard` hands
+the rows to a :class:`ShardSink`, which writes the shard's file atomically:
+``mjxfall.store.Dataset`` (the sweep layer does not import the store; the
+CLI passes it in).
 
 Tiers (cumulative): ``plan`` runs the pendulum planner on the impulse-push
 state (``mjxfall.kernels.push.plan_push``); ``validate`` runs
@@ -20,22 +24,22 @@ import dataclasses
 import functools
 import pathlib
 import time
-from typing import Optional
+from typing import Optional, Protocol
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from mjxfall import store
 from mjxfall.kernels.push import plan_push
-from mjxfall.kernels.strategies import Strategy
+from mjxfall.sim.outcomes import STATUS_LABELS
+from mjxfall.sweep.config import ResolvedSweep, model_spec_path
 from mjxfall.sweep.devices import enable_compilation_cache, shard_batch
 from mjxfall.sweep.grid import Shard, first_push_id, push_grid
-from mjxfall.sweep.sweep_config import ResolvedSweep, model_spec_path
+from mjxfall.sweep.plan_tier import STRATEGY_LABELS as LABELS
+from mjxfall.sweep.plan_tier import plan_tier_columns, planner_columns
 
-LABELS = np.array([s.label for s in Strategy])
-STATUS = np.array(store.STATUS_LABELS)
+STATUS = np.array(STATUS_LABELS)
 
 #: Timing of the last run_shard call in this process: {"seconds", "first_call"} (for progress reports).
 LAST_TIMING: dict = {}
@@ -63,13 +67,6 @@ class _Context:
 
 
 _CONTEXTS: dict = {}
-
-
-def _planner_config(variant: dict, reach_factor: float):
-    from mjxfall.sweep.config import PlannerSettings
-
-    fields = {k: v for k, v in variant.items() if k != "name"}
-    return PlannerSettings(**fields).to_config(reach_factor)
 
 
 @functools.lru_cache(maxsize=None)
@@ -100,8 +97,8 @@ def context(config: ResolvedSweep, model: int, scene: int) -> _Context:
     spec = model_spec_path(config, model).resolve()
     robot = _load_robot(str(spec), spec.stat().st_mtime_ns)
     mx = _mjx_model(robot) if config.tier in ("validate", "oracle") else None
-    reach = float(config.data["scenes"][scene]["reach_factor"])
-    planners = [_planner_config(v, reach) for v in config.data["planner_variants"]]
+    reach = float(config.scenes[scene].reach_factor)
+    planners = [v.to_config(reach) for v in config.planner_variants]
     rollouts = []
     if mx is not None:
         rollouts = [rollout_config(config, robot, p) for p in planners]
@@ -114,16 +111,16 @@ def rollout_config(config: ResolvedSweep, robot, planner, **record):
     """The RolloutConfig of a resolved sweep's ``[rollout]`` table for one robot and planner variant."""
     from mjxfall.sim.rollout import make_rollout_config
 
-    r = config.data["rollout"]
+    r = config.rollout
     return make_rollout_config(
         robot.mj_model.opt.timestep,
-        horizon=r["horizon_s"],
-        max_time=r["max_time_s"],
-        rest_speed=r["rest_speed_mps"],
-        rest_angular_speed_deg=r["rest_angular_speed_dps"],
-        rest_time=r["rest_time_s"],
-        standing_band=r["standing_band"],
-        max_inclination_deg=r["max_inclination_deg"],
+        horizon=r.horizon_s,
+        max_time=r.max_time_s,
+        rest_radius=r.rest_radius_m,
+        rest_angle_deg=r.rest_angle_deg,
+        rest_time=r.rest_time_s,
+        standing_band=r.standing_band,
+        max_inclination_deg=r.max_inclination_deg,
         planner=planner,
         **record,
     )
@@ -131,16 +128,15 @@ def rollout_config(config: ResolvedSweep, robot, planner, **record):
 
 def controller_variants(config: ResolvedSweep) -> tuple[list[str], bool]:
     """The controller variants a validate/oracle shard runs, and whether rows carry a ``controller_variant`` column."""
-    variants = config.data["grid"].get("controller_variants") or []
-    if variants:
-        return list(variants), True
-    return [config.data.get("controller", {}).get("variant", "placement")], False
+    if config.grid.controller_variants:
+        return list(config.grid.controller_variants), True
+    return [config.controller.variant], False
 
 
 def scene_objects(config: ResolvedSweep, scene: int) -> np.ndarray:
     """(N, 4) world rows [x, y, r, height] (N >= 1: an empty scene gets one padding row r = 0)."""
-    objs = config.data["scenes"][scene]["objects"]
-    rows = [[o["x"], o["y"], o["radius"], o["height"]] for o in objs] or [[0.0, 0.0, 0.0, 0.0]]
+    objs = config.scenes[scene].objects
+    rows = [[o.x, o.y, o.radius, o.height] for o in objs] or [[0.0, 0.0, 0.0, 0.0]]
     return np.asarray(rows, np.float32)
 
 
@@ -158,34 +154,6 @@ _plan_kernel = jax.jit(jax.vmap(plan_push, in_axes=(0, None, None, None)))
 
 def _deg(x):
     return np.degrees(np.asarray(x, np.float64))
-
-
-def _plan_columns(plan, active, control_time) -> dict:
-    """The planner's columns of a batch (host arrays), masked where there is no plan."""
-    cands = plan.candidates
-    score = np.asarray(plan.predicted_score, np.float64)
-    na_score = np.asarray(cands.score[:, 0], np.float64)
-    nan = np.nan
-    return {
-        "n_safe_regions": np.where(active, plan.regions.valid.sum(axis=-1), 0).astype(np.int32),
-        "unavoidable": plan.unavoidable.astype(bool) & active,
-        "strategy": np.where(active, LABELS[plan.strategy], ""),
-        "chosen_candidate": np.where(active, plan.chosen, -1).astype(np.int32),
-        "step_target_x_m": np.where(active, plan.step_target[:, 0], nan),
-        "step_target_y_m": np.where(active, plan.step_target[:, 1], nan),
-        "predicted_direction_deg": np.where(active, _deg(plan.predicted_direction), nan),
-        "predicted_time_s": np.where(active, control_time + plan.predicted_time, nan),
-        "predicted_score": np.where(active, score, nan),
-        "predicted_safe": active & (score <= 1.0),
-        "na_direction_deg": np.where(active, _deg(cands.direction[:, 0]), nan),
-        "na_score": np.where(active, na_score, nan),
-        "na_predicted_safe": active & (na_score <= 1.0),
-        "partial_shaping": plan.partial_shaping.astype(bool) & active,
-        "desired_direction_deg": np.where(active, _deg(plan.desired_direction), nan),
-        "candidate_direction_deg": list(_deg(cands.direction).astype(np.float32)),
-        "candidate_score": list(np.asarray(cands.score, np.float32)),
-        "candidate_valid": list(np.asarray(cands.valid, bool) & active[:, None]),
-    }
 
 
 def _names(labels: list[str], index: np.ndarray) -> np.ndarray:
@@ -234,21 +202,6 @@ def _push_columns(grid, lo, hi) -> dict:
     }
 
 
-def plan_tier_rows(result, count: int) -> dict:
-    host = jax.tree.map(lambda a: np.asarray(a)[:count], result)
-    trig = host.trigger
-    falls = trig.falls.astype(bool)
-    cols = {
-        "fall_triggered": falls,
-        "fall_trigger_time_s": np.where(falls, trig.fall_time, np.nan).astype(np.float64),
-        "control_trigger_time_s": np.where(falls, trig.control_time, np.nan).astype(np.float64),
-        "steady": trig.steady.astype(bool) & falls,
-        "late": trig.late.astype(bool) & falls,
-    }
-    cols.update(_plan_columns(host.plan, falls, np.asarray(trig.control_time, np.float64)))
-    return cols
-
-
 def validate_rows(val, count: int, names: list[str], bodies: list[str]) -> dict:
     host = jax.tree.map(lambda a: np.asarray(a)[:count], (val.baseline, val.controller, val.plan, val.control_triggered,
                                                           val.rescued, val.harmed, val.prediction_error,
@@ -264,7 +217,7 @@ def validate_rows(val, count: int, names: list[str], bodies: list[str]) -> dict:
         "control_trigger_time_s": np.where(trig, control_time, np.nan),
         "steady": steady.astype(bool) & trig,
     }
-    cols.update(_plan_columns(plan, trig, control_time))
+    cols.update(planner_columns(plan, trig, control_time))
     cols.update(_outcome_columns("baseline", base, names, bodies))
     cols.update(_outcome_columns("controller", ctrl, names, bodies))
     cols["rescued"] = rescued.astype(bool)
@@ -315,32 +268,20 @@ def oracle_rows(res, count: int) -> dict:
 # One shard
 
 
-def shard_metadata(config: ResolvedSweep, shard: Shard) -> dict:
-    return {
-        "format": 1,
-        "config": config.data,
-        "config_sha256": config.sha256,
-        "tier": config.tier,
-        "shard": shard.id,
-        "versions": store.versions(),
-        "device": store.device_info(),
-    }
-
-
 def compute_shard(config: ResolvedSweep, shard: Shard) -> pd.DataFrame:
     """The rows of one shard (no I/O)."""
     ctx = context(config, shard.model, shard.scene)
-    grid = push_grid(config.data, shard.model)
+    grid = push_grid(config, shard.model)
     size = config.chunk_size
     pushes = _place(grid.pushes(shard.lo, shard.hi, size))
     objects = scene_objects(config, shard.scene)
-    names = [o["name"] for o in config.data["scenes"][shard.scene]["objects"]]
+    names = config.scenes[shard.scene].object_names
     planner = ctx.planner_configs[shard.variant]
     n = shard.size
     if config.tier == "plan":
         rows = jnp.asarray(objects[:, :3])
         result = jax.block_until_ready(_plan_kernel(pushes, rows, ctx.params, planner))
-        cols = plan_tier_rows(result, n)
+        cols = plan_tier_columns(result, n)
     else:
         from mjxfall.sim.controller import controller_for
         from mjxfall.sim.oracle import oracle
@@ -388,16 +329,18 @@ def _interleave(arrays: list):
     return np.stack([np.asarray(a) for a in arrays], axis=1).reshape((-1,) + np.asarray(arrays[0]).shape[1:])
 
 
-def extra_columns(config: ResolvedSweep) -> list:
-    if controller_variants(config)[1] and config.tier != "plan":
-        return [store.Column("controller_variant", store.pa.string(), "",
-                             "controller variant (mjxfall.sim.validate.CONTROLLER_VARIANTS): none, placement, "
-                             "partial, all; rows (push_id, controller_variant)")]
-    return []
+class ShardSink(Protocol):
+    """Where finished shards go (``mjxfall.store.Dataset`` implements it; picklable, for Ray tasks)."""
+
+    def done(self, config: ResolvedSweep, shard: Shard) -> bool:
+        """The shard's file of this config exists and is complete."""
+
+    def write(self, config: ResolvedSweep, shard: Shard, frame: pd.DataFrame) -> pathlib.Path:
+        """Write the shard's rows atomically; returns the file."""
 
 
-def run_shard(config: ResolvedSweep, shard: Shard, out_dir) -> pathlib.Path:
-    """Compute one shard and write its Parquet file atomically; returns the file's path."""
+def run_shard(config: ResolvedSweep, shard: Shard, sink: ShardSink) -> pathlib.Path:
+    """Compute one shard and hand its rows to ``sink`` (which writes its file atomically); returns the file."""
     enable_compile_cache()
     ctx = context(config, shard.model, shard.scene)
     key = (shard.variant, config.tier)
@@ -408,8 +351,7 @@ def run_shard(config: ResolvedSweep, shard: Shard, out_dir) -> pathlib.Path:
     ctx.seen.add(key)
     LAST_TIMING.clear()
     LAST_TIMING.update(seconds=seconds, first_call=first, pushes=shard.size)
-    return store.write_shard(out_dir, shard.relpath, frame, config.tier, shard_metadata(config, shard),
-                             extra=extra_columns(config))
+    return sink.write(config, shard, frame)
 
 
 def oracle_available() -> bool:
@@ -418,4 +360,5 @@ def oracle_available() -> bool:
     return importlib.util.find_spec("mjxfall.sim.oracle") is not None
 
 
-__all__ = ["compute_shard", "enable_compile_cache", "run_shard", "scene_objects"]
+__all__ = ["ShardSink", "compute_shard", "controller_variants", "enable_compile_cache", "oracle_rows",
+           "rollout_config", "run_shard", "scene_objects", "validate_rows"]

@@ -1,9 +1,15 @@
-"""One push, planned and explained: what ``mjxfall plan`` prints and draws."""
+"""One push, planned and explained: what ``mjxfall plan`` prints, and the data of the picture it draws.
+
+:func:`plan_one` returns the plan as a JSON-ready dict and a :class:`PlanPicture`
+(the arguments of ``mjxfall.report.plots.plan_figure``, which the CLI draws:
+the sweep layer does not import the report).
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from typing import Optional
+from typing import Any, Optional
 
 import jax
 import jax.numpy as jnp
@@ -11,10 +17,35 @@ import numpy as np
 
 from mjxfall.kernels.planner import candidate_path
 from mjxfall.kernels.push import Push, plan_push
-from mjxfall.kernels.strategies import Strategy
 from mjxfall.sweep.config import SceneFile
+from mjxfall.sweep.plan_tier import STRATEGY_LABELS
 
-LABELS = [s.label for s in Strategy]
+LABELS = STRATEGY_LABELS.tolist()
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanPicture:
+    """What the top-down picture of one plan shows (``mjxfall.report.plots.plan_figure``'s arguments).
+
+    Attributes:
+      objects: (N, 3) ``[x, y, r]``, m. names: the objects' names.
+      robot_radius, reach: the robot circle and the reach (reach factor x height), m.
+      plan: the host ``Plan``. state: the control-trigger state. path: the chosen candidate's CoM path.
+      sole_half_extents: the robot's sole rectangle, m. title: the picture's title.
+      labels: strategy labels by value. w1: the score weight.
+    """
+
+    objects: np.ndarray
+    names: list
+    robot_radius: float
+    reach: float
+    plan: Any
+    state: Any
+    path: np.ndarray
+    sole_half_extents: np.ndarray
+    title: str
+    labels: list
+    w1: float
 
 
 def _finite_or_none(x: float):
@@ -34,7 +65,7 @@ def plan_one(
         defaults with its [robot] circle and height).
 
     Returns:
-      (report dict ready for JSON, matplotlib Figure).
+      (report dict ready for JSON, PlanPicture to draw).
     """
     robot = spec.robot_params() if robot is None else robot
     config = spec.planner.to_config(spec.scene.reach_factor)
@@ -93,13 +124,15 @@ def plan_one(
             for k in range(len(cands.strategy))
         ],
     }
-    from mjxfall.report import plots
-
     outcome = f"{LABELS[int(host.plan.strategy)]}" if falls else "no fall"
     title = f"{force_n:.0f} N towards {direction_deg:.0f} deg on '{spec.scene.name}': {outcome}"
-    fig = plots.plan_figure(
-        spec.scene.object_array(), [o.name for o in spec.scene.objects], float(robot.robot_radius),
-        float(config.reach_factor * robot.height), host.plan, host.trigger.state, np.asarray(path),
-        np.asarray(robot.sole_half_extents), title, LABELS, w1=float(config.w1),
+    picture = PlanPicture(
+        objects=spec.scene.object_array(), names=[o.name for o in spec.scene.objects],
+        robot_radius=float(robot.robot_radius), reach=float(config.reach_factor * robot.height), plan=host.plan,
+        state=host.trigger.state, path=np.asarray(path), sole_half_extents=np.asarray(robot.sole_half_extents),
+        title=title, labels=LABELS, w1=float(config.w1),
     )
-    return report, fig
+    return report, picture
+
+
+__all__ = ["PlanPicture", "plan_one"]
