@@ -139,19 +139,19 @@ def test_rerun_gives_identical_data(plan_dataset, plan_config, workdir):
 # --------------------------------------------------------------------------
 # The resolved config: its sha256 identifies the dataset
 
-#: ``load_sweep(path, tier).sha256`` of the bundled sweeps, recorded with the untyped config module (nested
-#: dicts) before the resolved config became typed: datasets written then resume only while these hold. They
-#: change, on purpose, with the model files (their hashes and figures are part of the config).
+#: ``load_sweep(path, tier).sha256`` of the bundled sweeps (the typed config module reproduced the untyped
+#: one's JSON byte for byte; recorded again when the rest test became a displacement test): datasets resume
+#: only while these hold, so they change only on purpose, with the config schema or the model files.
 BUNDLED_SHA256 = {
-    ("sweeps/quick.toml", None): "6007bfcd8cefcc7b8c76a166c6e47e9aeb4944285e4906034b46510b7a6363b6",
-    ("sweeps/quick.toml", 'plan'): "080de43b74e74e051153ebb137be0d998a8b5cecf2acabcf6bf20b8e8a88da2f",
-    ("sweeps/quick.toml", 'oracle'): "cf0e2c65563440bc9d4b7f92f4248b3049c97e13a3e9f97834d8b93c68c7e619",
-    ("sweeps/paper_scene.toml", None): "9a95aca8587ffa04d1199b7ea0f21286f1f84c6c2faf67a14bd406e95c564701",
-    ("sweeps/paper_scene.toml", 'plan'): "d5e9b085845c0f5a2118c671967f507a87a1ed26f2655f66d6d45e9ca9f10329",
-    ("sweeps/paper_scene.toml", 'oracle'): "c8962d37ee5d1feee953464f2e4806da21773b20de31236e64fb8826458422a9",
-    ("benchmarks/sweep_10k.toml", None): "c873162e108bd0d46f5956e8f0d80df789d944437dfcded87d7db4760e5ba8e5",
-    ("benchmarks/sweep_10k.toml", 'plan'): "f73e9fddb13d9cf398851cffd765278e2c71c5ae4a9eefe3b816dc4a50d30f8a",
-    ("benchmarks/sweep_10k.toml", 'oracle'): "aecb0588e4519cd8bee877213cadd80e120f8f56c1a26745281fc56d4ac23b23",
+    ("sweeps/quick.toml", None): "c9897523adf956582f9f7c507c7baae5c7f98428a2b0a1a16532aa3e991aa28b",
+    ("sweeps/quick.toml", 'plan'): "35744a44b22aab4819caca48d495e7a95854badbbbc06b362adc94ec63e58a06",
+    ("sweeps/quick.toml", 'oracle'): "7fa1deb7af14baf22b22d323b58356ad7e0230aeab67577c81f6572b0e522722",
+    ("sweeps/paper_scene.toml", None): "4b92553561e2bb34cc7657928fae6893b5c70a53ee6dc7e5fbaf0c70f1961e11",
+    ("sweeps/paper_scene.toml", 'plan'): "5300d71466768be547d2d1570f1e864b04996fede3f8fbd8f8fa315a381ad44e",
+    ("sweeps/paper_scene.toml", 'oracle'): "60a51315c1dbe0f8f7ae9bfd15a8d0e973cdba034fe2059206fcf1784e37bf7f",
+    ("benchmarks/sweep_10k.toml", None): "62b9c3f04c26c24e46608b442a68f3defd18335bc97daa7ae339e07b06e4e50a",
+    ("benchmarks/sweep_10k.toml", 'plan'): "648599d85979ef7615e1f95da5536b0b88d22be2b83627c658299158651d0951",
+    ("benchmarks/sweep_10k.toml", 'oracle'): "5ec2be2171397143bbc558080c08c59874904c30b5c8f9c05356e4cb4f87cd68",
 }
 
 
