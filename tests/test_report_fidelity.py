@@ -343,11 +343,11 @@ def test_oracle_rescue_rate_regret_and_rejected_best():
     assert overall["planner regret: its choice harmful although some candidate is harmless"] == 2
 
     cands = tables.oracle_candidate_table(frame).set_index("measure")["candidates"]
-    assert cands["candidates simulated (oracle_n_simulated)"] == 21
-    assert cands["candidates simulated (status listed)"] == 21
-    assert cands["harmless candidates (oracle_n_harmless)"] == 5
+    triggered = frame[frame["control_triggered"].astype(bool)]
+    assert cands["candidates simulated"] == 21 == int(triggered["oracle_n_simulated"].sum())
+    assert cands["harmless candidates"] == 5
     assert cands["rejected by the planner"] == 8 and cands["allowed by the planner"] == 13
-    assert cands["allowed by the planner (oracle_n_planner_valid)"] == 13
+    assert int(triggered["oracle_n_planner_valid"].sum()) == 13
     assert cands["rejected: incomplete"] == 8 and cands["rejected: not_allowable"] == 1
     assert cands["rejected by the planner, harmless in MJX"] == 2
 

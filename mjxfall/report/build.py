@@ -430,7 +430,7 @@ def oracle_section(frame: pd.DataFrame) -> Optional[Section]:
     if "oracle_best_candidate" not in frame.columns:
         return None
     return Section("Planner vs oracle", "The oracle simulates every candidate strategy the executor can run in MJX, "
-                   "the ones the planner rejected included (flagged why), each with the full controller; the "
+                   "the ones the planner rejected included (flagged why), each under the sweep's controller variant; the "
                    "planner picks one from pendulum predictions. Harmless: no object hit, and the status neither "
                    "delayed nor diverged (a fall without a hit, or a caught one). Rescuable: the baseline hit and "
                    "some candidate was harmless. Planner regret: the planner's choice harmful while some "

@@ -445,12 +445,8 @@ def oracle_candidate_table(frame: pd.DataFrame) -> pd.DataFrame:
                 for word in why.split("+"):
                     reasons[word] = reasons.get(word, 0) + 1
     rows = [
-        ("candidates simulated (oracle_n_simulated)", int(pd.to_numeric(part["oracle_n_simulated"]).fillna(0).sum())),
-        ("candidates simulated (status listed)", simulated),
-        ("harmless candidates (oracle_n_harmless)", int(pd.to_numeric(part["oracle_n_harmless"]).fillna(0).sum())),
-        *([("allowed by the planner (oracle_n_planner_valid)",
-            int(pd.to_numeric(part["oracle_n_planner_valid"]).fillna(0).sum()))]
-          if "oracle_n_planner_valid" in part.columns else []),
+        ("candidates simulated", simulated),
+        ("harmless candidates", int(pd.to_numeric(part["oracle_n_harmless"]).fillna(0).sum())),
         ("allowed by the planner", simulated - rejected),
         ("rejected by the planner", rejected),
         *((f"rejected: {word}", count) for word, count in sorted(reasons.items())),
