@@ -118,14 +118,8 @@ from mjxfall.sim import validate as V
 
 from tests.test_robot import ASIMO_SPEC
 
-# The batch of tests/test_shaping.py.
-HORIZON_S = 1.5
-MAX_TIME_S = 3.0
-PUSH_S = 0.1
-DIRECTIONS_DEG = np.array([-90.0, -75.0, -105.0, 0.0])
-FORCES_N = np.array([450.0, 450.0, 450.0, 420.0])
-B = 4
-OBJECTS = np.array([[0.80, 0.05, 0.15, 1.0], [0.15, -0.85, 0.15, 1.0]], np.float32)
+# The batch of tests/test_shaping.py (imported, so the two cannot drift apart).
+from tests.test_shaping import B, DIRECTIONS_DEG, FORCES_N, HORIZON_S, MAX_TIME_S, OBJECTS, PUSH_S  # noqa: E402
 LIFT_HEIGHT = 0.05  # m, the hand-built lifts
 
 DT = 0.005  # s, the model's time step (asserted)

@@ -65,7 +65,7 @@ def _locate(config: ResolvedSweep, push_id: int) -> tuple[Shard, int]:
 
 
 def replay_push(config: ResolvedSweep, push_id: int, variant: Optional[str] = None, frame_every: int = 10) -> Replay:
-    """Re-run the shard of ``push_id`` in MJX with ``qpos`` recorded every ``frame_every`` steps.
+    """Re-run the shard of ``push_id`` in MJX with ``qpos`` recorded, and take a frame every ``frame_every`` steps.
 
     Args:
       config: the dataset's resolved config (``load_sweep``, or ``ResolvedSweep.from_manifest``).
