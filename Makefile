@@ -20,8 +20,10 @@ demo: $(STAMP)
 	$(VENV)/bin/mjxfall sweep sweeps/quick.toml --out out/quick
 	$(VENV)/bin/mjxfall report out/quick --out out/quick_report
 
+# Two workers, a test file each at a time (its module fixtures stay in one process); the
+# compiled programs are shared between them through the persistent compile cache.
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)
 	$(PY) benchmarks/planner.py

@@ -347,7 +347,7 @@ def run_pass2(setup: Setup, pushes: Push, objects, p1, plans):
 
 def run_validate(setup: Setup, pushes: Push, objects):
     return V.validate(setup.mx, setup.robot, pushes, objects, setup.config, setup.planner_config,
-                      setup.robot_params, setup.tables)
+                      setup.robot_params, setup.tables, controller="placement")  # the figures in benchmarks/README.md
 
 
 # ---------------------------------------------------------------------------

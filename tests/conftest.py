@@ -34,3 +34,32 @@ def _release_compiled_programs():
     yield
     jax.clear_caches()
     gc.collect()
+
+
+# --------------------------------------------------------------------------
+# Parallel runs (``make test``: pytest-xdist, two workers, a file at a time)
+
+#: Files that run on the same worker as another (they share results computed once per process).
+SHARED_SCOPES = {"tests/test_pass2_mujoco_c.py": "tests/test_shaping.py"}
+
+#: The slowest files first (cold, on a 2-core machine), so the workers finish together.
+SLOWEST_FIRST = ("tests/test_pass2_mujoco_c.py", "tests/test_shaping.py", "tests/test_planner.py",
+                 "tests/test_report.py", "tests/test_second_humanoid.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Order the files slowest first (a stable sort: the order within a file is kept)."""
+    rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::", 1)[0], len(rank)))
+
+
+def pytest_xdist_make_scheduler(config, log):
+    """xdist's file-at-a-time scheduling, with the files of SHARED_SCOPES joined to their partner's scope."""
+    from xdist.scheduler import LoadFileScheduling
+
+    class SharedFileScheduling(LoadFileScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            scope = super()._split_scope(nodeid)
+            return SHARED_SCOPES.get(scope, scope)
+
+    return SharedFileScheduling(config, log)

@@ -15,22 +15,22 @@ and ShapingContext are pass 2's (``pass2.execution_plans``,
 ``plans.desired_direction``, ``pass2.shaping_contexts``), sliced at the env.
 The C side is thus pass 2 with MuJoCo C doing the physics.
 
-The MJX side: tests/test_shaping.py's batch (ASIMO-like robot, 4 pushes of
-0.1 s at the CoM height, -90/-75/-105/0 deg, 450/450/450/420 N, its two
-posts, ``make_rollout_config(dt, horizon=1.5, max_time=3.0)``) with ``qpos``
-recorded every step (``record_qpos``, ``record_every=1``: pass 2 records no
-CoM, so the trajectory needs it; this one static flag is the only change,
-and it means pass 1 and the two pass-2 programs compile for this module
-instead of coming from test_shaping.py's cache entries; the lift run below
-reuses this module's placement program). ``validate_variants`` with
+The MJX side: tests/test_shaping.py's batch and its ``validate_variants``
+(``batch_variants``: ASIMO-like robot, 4 pushes of 0.1 s at the CoM height,
+-90/-75/-105/0 deg, 450/450/450/420 N, its two posts,
+``make_rollout_config(dt, horizon=1.5, max_time=3.0)`` with ``qpos``
+recorded every step, since pass 2 records no CoM), computed once per
+process for both modules (tests/conftest.py runs them on one worker);
 placement, partial, all; plus ``pass2`` of hand-built lifts (left leg in
 env 2, right leg in env 3, 5 cm in ``lift_time``) on the same pass 1.
 
 Cases: a lift each way (hand-built); the planner's two steps (env 3
 STEP_LEFT, env 2 STEP_RIGHT, placement); partial shaping (env 2, variant
-"partial": the step with the upper body shaped, 77 steps of it); whole-body
-shaping (env 0, variant "all": No Action, whole-body shaping from the
-trigger on, towards 144 deg). Compared: the CoM path (``subtree_com`` of the
+"partial": the step with the upper body shaped, 77 steps of it); the full
+controller (env 0, variant "all": No Action, shaped towards the plan's
+desired direction, 144 deg, from the trigger to the end of the run; this
+fall never gets surely unsafe, so whole-body shaping towards the nearest
+bisector never takes over). Compared: the CoM path (``subtree_com`` of the
 trunk before every step) over the first 0.3 s after the control trigger;
 the moving sole's centre at ``t_end`` and its peak height (not for No
 Action); touchdown time; actual fall direction; status; hit or not, which
@@ -55,8 +55,9 @@ Measured (CPU, float32 MJX vs float64 C, 5 ms Euler, Newton 4 iterations;
   and whole hit nothing). Over 0.5 s the CoM paths differ by 0.06-9.8 mm,
   over 1 s by 1.5-23 mm; rest times are not compared (lift_left: MJX at rest
   at 2.795 s, C still moving at the 3 s cap; whole: 2.51 vs 2.08 s).
-  The shaping records agree: partial 77 = 77 steps, whole-body from 0 s on
-  both sides.
+  The shaping records agree: partial 77 = 77 steps; whole: shaped on every
+  step of both runs (385 MJX, 349 C: C comes to rest earlier), whole-body
+  shaping started on neither.
 
 Where the paths part: while the contacts stay the same, C and MJX agree to
 float32 round-off (0.1-0.3 um; the partial case until 0.4 s). They part when
@@ -106,20 +107,18 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from mjxfall.kernels.planner import default_planner_config
 from mjxfall.kernels.push import Push
 from mjxfall.kernels.strategies import Strategy
-from mjxfall.robot import load_robot, nominal_data
+from mjxfall.robot import load_robot
 from mjxfall.sim import controller as ctl
 from mjxfall.sim import execution as ex
 from mjxfall.sim import outcomes, rollout
 from mjxfall.sim import pass2 as P2
-from mjxfall.sim import validate as V
 
 from tests.test_robot import ASIMO_SPEC
 
 # The batch of tests/test_shaping.py (imported, so the two cannot drift apart).
-from tests.test_shaping import B, DIRECTIONS_DEG, FORCES_N, HORIZON_S, MAX_TIME_S, OBJECTS, PUSH_S  # noqa: E402
+from tests.test_shaping import PUSH_S, batch_variants, make_config, make_objects, make_pushes  # noqa: E402
 LIFT_HEIGHT = 0.05  # m, the hand-built lifts
 
 DT = 0.005  # s, the model's time step (asserted)
@@ -191,30 +190,24 @@ def mx(robot):
 
 @pytest.fixture(scope="module")
 def config(robot):
-    # test_shaping.py's config, plus qpos recorded every step: MJX's trajectories.
-    return rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=HORIZON_S, max_time=MAX_TIME_S,
-                                       record_qpos=True, record_every=1)
+    return make_config(robot)  # test_shaping.py's config: qpos recorded every step, MJX's trajectories
 
 
 @pytest.fixture(scope="module")
 def pushes(robot):
-    com_height = float(nominal_data(robot).subtree_com[robot.trunk_body][2] - robot.floor_z)
-    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
-    return Push(direction=f32(np.deg2rad(DIRECTIONS_DEG)), force=f32(FORCES_N), duration=f32(np.full(B, PUSH_S)),
-                height=f32(np.full(B, com_height)))
+    return make_pushes(robot)
 
 
 @pytest.fixture(scope="module")
 def objects():
-    return jnp.asarray(np.broadcast_to(OBJECTS, (B,) + OBJECTS.shape).copy())
+    return make_objects()
 
 
 @pytest.fixture(scope="module")
-def validation(mx, robot, pushes, objects, config):
-    """Pass 1, the planner and pass 2 of the three controller variants (the MJX side)."""
-    vals = V.validate_variants(mx, robot, pushes, objects, config, default_planner_config(), robot.planner_params(),
-                               variants=("placement", "partial", "all"))
-    return {k: jax.tree.map(np.asarray, v) for k, v in vals.items()}
+def validation():
+    """Pass 1, the planner and pass 2 of the three controller variants (the MJX side): test_shaping.py's."""
+    vals = batch_variants()
+    return {k: vals[k] for k in ("placement", "partial", "all")}
 
 
 def _hand_plans(robot):
@@ -485,8 +478,14 @@ def test_cases_run_what_they_claim(compared, validation):
             # Partial shaping runs while the step executes: the same steps on both sides, no whole-body.
             assert cs.partial_steps == s.partial_steps and cs.whole_steps == 0, name
         if case.variant == "all":
-            assert s.whole_steps > 0 and cs.whole_steps > 0, name
-            assert abs(cs.whole_start - s.whole_start) < 0.5 * DT, name  # whole-body shaping starts on the same step
+            # No Action under the full controller: shaped on every step from the control trigger to the end of the
+            # run on both sides (towards the plan's desired direction; whole-body shaping towards the nearest
+            # bisector would take over once the fall got surely unsafe, on the same step on both sides).
+            mjx_steps = int(round((r.mjx.outcome.end_time - r.t0) / DT))
+            assert abs((s.partial_steps + s.whole_steps) - mjx_steps) <= 1, name
+            assert cs.partial_steps + cs.whole_steps == r.c.steps, name
+            never = np.isnan(s.whole_start) and np.isnan(cs.whole_start)
+            assert never or abs(cs.whole_start - s.whole_start) < 0.5 * DT, name
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -2,7 +2,8 @@
 
 One small validate-tier sweep (4 pushes in one chunk, 2 objects, a 3.0 s
 cap: the shapes of tests/test_validate.py, so the
-compiled MJX programs are shared through the persistent cache). Two of the
+compiled MJX programs are shared through the persistent cache; the placement
+controller, so the oracle tier's 39 candidates run unshaped). Two of the
 pushes are absurd (1e7 N) and diverge.
 """
 
@@ -45,6 +46,9 @@ objects = [
 [rollout]
 horizon_s = 1.5
 max_time_s = 3.0
+
+[controller]
+variant = "placement"   # foot placement only: the oracle tier below runs 39 candidates, unshaped on a CPU
 """
 
 PLAN_TOML = f"""
@@ -237,7 +241,13 @@ def test_oracle_tier_beside_the_planner(workdir, validate_dataset):
 
 
 def test_controller_variants_axis(workdir, validate_dataset):
-    """grid.controller_variants: a row per (push, variant); 'placement' is the default controller."""
+    """grid.controller_variants: a row per (push, variant), 'placement' the same as [controller] variant =
+    "placement"; without a [controller] table the sweep runs the paper's full controller ("all")."""
+    from mjxfall.sweep.config import load_sweep
+
+    bare = workdir / "bare.toml"
+    bare.write_text(VALIDATE_TOML.split("[controller]")[0])
+    assert load_sweep(bare).controller.variant == "all"
     cfg = workdir / "variants.toml"
     cfg.write_text(VALIDATE_TOML.replace("durations_s = [0.1]", 'durations_s = [0.1]\ncontroller_variants = '
                                                                  '["none", "placement"]'))

@@ -149,3 +149,55 @@ def test_float32_matches_float64(scenes, scores):
 def test_jit_equals_no_jit(scenes, scores):
     eager = np.asarray(mjxfall.score_directions(jnp.asarray(THETA, jnp.float32), _regions(jnp.asarray(scenes[5]))))
     np.testing.assert_allclose(eager, scores[5], rtol=1e-6, atol=1e-6)
+
+
+def test_worst_score_on_arc_is_the_dense_maximum_and_sees_every_blocked_direction(scenes, scores):
+    """``worst_score_on_arc`` against the maximum of the 10k-direction scores on the same arc (brute force), for
+    64 random arcs of each random scene: never above it (beyond the dense grid's own resolution), and unsafe (> 1) exactly where some direction of
+    the arc is (a grown object's blocked arc is at least 2 asin(r / reach) ~ 18 deg wide, wider than the <= 5.7 deg
+    between the arc's samples, so none slips between them)."""
+    from mjxfall.kernels.scoring import worst_score_on_arc
+
+    rng = np.random.default_rng(3)
+    theta = rng.uniform(-np.pi, np.pi, 64).astype(np.float32)
+    target = rng.uniform(-np.pi, np.pi, 64).astype(np.float32)
+    worst = np.asarray(jax.jit(jax.vmap(lambda o: worst_score_on_arc(theta, target, _regions(o))))(jnp.asarray(scenes)))
+    ends = np.asarray(scores_batched(jnp.asarray(scenes), jnp.asarray(np.concatenate([theta, target]))))
+    turn = reference.wrap(target - theta)
+    mid = theta + turn / 2
+    on_arc = np.abs(reference.wrap(THETA[None, :] - mid[:, None])) <= np.abs(turn)[:, None] / 2  # (64, 10k)
+    checked = 0
+    for k in range(len(scenes)):
+        dense = np.maximum(np.where(on_arc, scores[k][None, :], -np.inf).max(axis=1),
+                           np.maximum(ends[k, :64], ends[k, 64:]))
+        if np.isinf(dense).all():
+            assert np.isinf(worst[k]).all()
+            continue
+        regions = _regions(jnp.asarray(scenes[k]))
+        narrowest = float(np.min(np.asarray(regions.width)[np.asarray(regions.valid)]))
+        # The dense grid itself misses a peak by up to its spacing times the steepest score slope (w2 / half width).
+        tol = 1e-4 + (TWO_PI / len(THETA)) / narrowest
+        np.testing.assert_array_less(worst[k], dense + tol)
+        np.testing.assert_array_equal(worst[k] > 1.0, dense > 1.0)
+        checked += int((dense > 1.0).sum() and (dense <= 1.0).sum())
+    assert checked > 0  # both kinds of arc occurred
+
+
+def test_unsafe_depth_is_the_distance_to_the_nearest_safe_direction(scenes, scores):
+    """``unsafe_depth`` against brute force: the angular distance from each of 512 random directions to the nearest
+    of the 10k directions that score <= 1 (safe), within the grid's spacing; 0 for a safe direction."""
+    from mjxfall.kernels.scoring import unsafe_depth
+
+    rng = np.random.default_rng(5)
+    theta = rng.uniform(-np.pi, np.pi, 512).astype(np.float32)
+    depth = np.asarray(jax.jit(jax.vmap(lambda o: unsafe_depth(theta, _regions(o))))(jnp.asarray(scenes)))
+    own = np.asarray(scores_batched(jnp.asarray(scenes), jnp.asarray(theta)))
+    spacing = TWO_PI / len(THETA)
+    for k in range(len(scenes)):
+        safe = THETA[scores[k] <= 1.0]
+        if safe.size == 0:
+            assert np.isinf(depth[k]).all()
+            continue
+        dense = np.min(np.abs(reference.wrap(theta[:, None] - safe[None, :])), axis=1)
+        np.testing.assert_allclose(depth[k], dense, atol=spacing + 1e-5)
+        assert (depth[k][own[k] <= 1.0] == 0.0).all() and (depth[k][own[k] > 1.0 + 1e-4] > 0.0).all()

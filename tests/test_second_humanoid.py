@@ -53,7 +53,8 @@ def humanoid_validation():
                   height=f32([com_height, com_height]))
     objects = np.zeros((B, 1, 4), np.float32)
     objects[1, 0] = [0.9, 0.0, 0.15, 1.0]
-    val = V.validate(mx, robot, pushes, jnp.asarray(objects), config, default_planner_config(), robot.planner_params())
+    val = V.validate(mx, robot, pushes, jnp.asarray(objects), config, default_planner_config(), robot.planner_params(),
+                     controller="placement")
     return robot, jax.tree.map(np.asarray, val)
 
 

@@ -140,12 +140,13 @@ def test_rerun_gives_identical_data(plan_dataset, plan_config, workdir):
 # The resolved config: its sha256 identifies the dataset
 
 #: ``load_sweep(path, tier).sha256`` of the bundled sweeps (the typed config module reproduced the untyped
-#: one's JSON byte for byte; recorded again when the rest test became a displacement test): datasets resume
+#: one's JSON byte for byte; recorded again when the rest test became a displacement test, and for quick.toml
+#: when the full controller became the default; the others name placement): datasets resume
 #: only while these hold, so they change only on purpose, with the config schema or the model files.
 BUNDLED_SHA256 = {
-    ("sweeps/quick.toml", None): "c9897523adf956582f9f7c507c7baae5c7f98428a2b0a1a16532aa3e991aa28b",
-    ("sweeps/quick.toml", 'plan'): "35744a44b22aab4819caca48d495e7a95854badbbbc06b362adc94ec63e58a06",
-    ("sweeps/quick.toml", 'oracle'): "7fa1deb7af14baf22b22d323b58356ad7e0230aeab67577c81f6572b0e522722",
+    ("sweeps/quick.toml", None): "96c4d3bb8d3c5d7e0b26d7c280bf985fad939dc6706249f67c8e065a197a600e",
+    ("sweeps/quick.toml", 'plan'): "8b24b5d09e737ea34004667f43871622cbfa273e2dfa38b2d6ebb3a313bee2d1",
+    ("sweeps/quick.toml", 'oracle'): "350916b7cbfc8313c1af0859c145059290a9ed5b13302b320c2dbea808b00a2a",
     ("sweeps/paper_scene.toml", None): "4b92553561e2bb34cc7657928fae6893b5c70a53ee6dc7e5fbaf0c70f1961e11",
     ("sweeps/paper_scene.toml", 'plan'): "5300d71466768be547d2d1570f1e864b04996fede3f8fbd8f8fa315a381ad44e",
     ("sweeps/paper_scene.toml", 'oracle'): "60a51315c1dbe0f8f7ae9bfd15a8d0e973cdba034fe2059206fcf1784e37bf7f",

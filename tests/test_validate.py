@@ -120,7 +120,8 @@ def objects():
 
 @pytest.fixture(scope="module")
 def validation(mx, robot, pushes, objects, config):
-    val = V.validate(mx, robot, pushes, objects, config, default_planner_config(), robot.planner_params())
+    val = V.validate(mx, robot, pushes, objects, config, default_planner_config(), robot.planner_params(),
+                     controller="placement")
     return jax.tree.map(np.asarray, val)
 
 

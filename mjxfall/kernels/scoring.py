@@ -88,3 +88,51 @@ def nearest_safe_bisector(theta, regions: SafeRegions):
     index, _ = _region_of(theta, regions)
     keep = (regions.width[index] >= TWO_PI - ANGLE_EPS) | ~jnp.any(regions.valid)
     return wrap_angle(jnp.where(keep, theta, regions.bisector[index])).astype(theta.dtype)
+
+
+def unsafe_depth(theta, regions: SafeRegions):
+    """How far ``theta`` lies inside a blocked arc: its angular distance to the nearest safe region, rad.
+
+    0 inside a safe region, +inf where no region exists. A fall direction
+    known only to a few degrees is surely unsafe only when this exceeds that
+    uncertainty.
+
+    Args:
+      theta: directions, rad, any shape.
+      regions: SafeRegions of one scene.
+
+    Returns:
+      rad, the shape of theta.
+    """
+    theta = jnp.asarray(theta, dtype=jnp.result_type(theta, regions.start))
+    index, inside = _region_of(theta, regions)
+    depth = angular_distance(theta, regions.bisector[index]) - 0.5 * regions.width[index]
+    depth = jnp.where(inside, 0.0, jnp.maximum(depth, 0.0))
+    return jnp.where(jnp.any(regions.valid), depth, jnp.inf).astype(theta.dtype)
+
+
+def worst_score_on_arc(theta, target, regions: SafeRegions, w1=0.5, n_samples: int = 33):
+    """The highest score on the shorter arc from ``theta`` to ``target``, both ends included.
+
+    Steering a fall from ``theta`` towards ``target`` sweeps it through
+    every direction in between; a steer is harmless only if none of them is
+    less safe than where the fall already goes. The arc is sampled at
+    ``n_samples`` evenly spaced directions (about 6 deg apart for a half
+    turn), finer than the narrowest blocked arc a grown object of the
+    bundled scenes makes.
+
+    Args:
+      theta, target: directions, rad, one shape S (broadcastable).
+      regions: SafeRegions of one scene.
+      w1: the score weight.
+      n_samples: directions sampled on the arc (>= 2).
+
+    Returns:
+      Scores of shape S (+inf where no region exists).
+    """
+    theta = jnp.asarray(theta, dtype=jnp.result_type(theta, regions.start))
+    turn = wrap_angle(jnp.asarray(target, theta.dtype) - theta)
+    fractions = jnp.linspace(0.0, 1.0, n_samples, dtype=theta.dtype)
+    arc = theta[..., None] + turn[..., None] * fractions
+    return jnp.max(score_directions(arc, regions, w1), axis=-1)
+

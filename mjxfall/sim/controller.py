@@ -18,7 +18,9 @@ the variant names of the ablation (:data:`CONTROLLER_VARIANTS`):
 * ``"placement"``: foot placement only.
 * ``"partial"``: placement plus partial inertia shaping while the foot
   moves, when the plan found no safe placement.
-* ``"all"``: ``"partial"`` plus whole-body shaping after the strategy.
+* ``"all"``: ``"partial"`` plus whole-body shaping after the strategy,
+  once the fall is certain and surely unsafe: the paper's full controller,
+  the default of ``validate`` and of the sweep's MJX tiers.
 
 ``"partial"`` and ``"all"`` share one compiled program (their switches are
 traced); ``"placement"`` compiles without the shaper.

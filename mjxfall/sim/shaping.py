@@ -37,7 +37,7 @@ from mjxfall import _struct
 from mjxfall.kernels import inertia as ik
 from mjxfall.kernels.angles import safe_atan2, safe_norm
 from mjxfall.kernels.geometry import SafeRegions, safe_fall_regions
-from mjxfall.kernels.scoring import nearest_safe_bisector, score_directions
+from mjxfall.kernels.scoring import nearest_safe_bisector, score_directions, unsafe_depth, worst_score_on_arc
 from mjxfall.kernels.support import capture_point, nearest_boundary_point, support_polygon
 from mjxfall.sim import mjx_state
 
@@ -48,6 +48,23 @@ DEFAULT_SPEED_FRACTION = 0.3
 #: Below this CoM displacement from the control trigger (m) the monitored fall
 #: direction is the CoM velocity's; above, the displacement's.
 DEFAULT_MIN_DISPLACEMENT = 0.02
+
+#: Whole-body shaping waits for the fall to be certain: the trunk inclined at
+#: least this much (rad) and the capture point outside the support polygon.
+#: A robot the step has caught stands within a few degrees of upright, and
+#: shaping it then only pushes it over.
+DEFAULT_MIN_INCLINATION = float(np.deg2rad(10.0))
+
+#: m the capture point must lie outside the support polygon for a fall to be certain.
+DEFAULT_CAPTURE_MARGIN = 0.0
+
+#: Whole-body shaping starts only when the monitored fall direction lies at
+#: least this far (rad) inside a blocked arc: a fall near the edge of a safe
+#: region is as likely safe as not, and shaping it only adds reach (the arms
+#: swing out) and noise. Measured on the paper scene grid and the ring of
+#: posts (README, "The full controller"): 5 deg still harmed the paper scene
+#: (75 hits against placement's 74), 10 and 15 deg helped both, 15 most.
+DEFAULT_MIN_UNSAFE_DEPTH = float(np.deg2rad(15.0))
 
 
 def robot_bodies(robot) -> np.ndarray:
@@ -164,12 +181,16 @@ class Pivot:
       contact: (2,) bool, the soles in contact.
       supported: bool, some sole is in contact (else P is the sole centre
         nearest the capture point, on the floor).
+      capture_outside: m, the capture point's signed distance outside the
+        support polygon (negative inside: the robot can still stop; +inf
+        with no sole in contact).
     """
 
     point: jax.Array
     foot: jax.Array
     contact: jax.Array
     supported: jax.Array
+    capture_outside: jax.Array
 
 
 def pivot_point(robot, mjx_data, height_tol=mjx_state.CONTACT_HEIGHT_TOL, tilt_tol=mjx_state.CONTACT_TILT_TOL) -> Pivot:
@@ -188,7 +209,8 @@ def pivot_point(robot, mjx_data, height_tol=mjx_state.CONTACT_HEIGHT_TOL, tilt_t
     dist = jnp.where(state.in_contact | ~supported, dist, jnp.inf)
     foot = jnp.argmin(dist).astype(jnp.int32)
     point = jnp.concatenate([xy, jnp.full((1,), robot.floor_z, dtype)])
-    return Pivot(point=point, foot=foot, contact=state.in_contact, supported=supported)
+    outside = jnp.where(supported, bp.signed_distance, jnp.inf).astype(dtype)
+    return Pivot(point=point, foot=foot, contact=state.in_contact, supported=supported, capture_outside=outside)
 
 
 def fall_turn(reference, actual, desired):
@@ -314,18 +336,29 @@ class InertiaShaper:
        ``min_displacement``, the CoM velocity's direction. Unsafe: its score
        against ``ctx.regions`` exceeds 1.
     3. Whole-body shaping (``ctx.enable_whole``) starts once the strategy is
-       done (``t >= t_end``; at once for No Action) and the monitored
-       direction is unsafe, and then stays on (latched), towards the
-       bisector of the safe region nearest the monitored direction
+       done (``t >= t_end``; at once for No Action), the fall is certain
+       (trunk inclination >= ``min_inclination`` and the capture point
+       more than ``capture_margin`` outside the support polygon) and the
+       monitored direction is surely unsafe (at least ``min_unsafe_depth``
+       inside a blocked arc), and then stays on (latched), towards
+       the bisector of the safe region nearest the monitored direction
        (recomputed every step).
     4. Otherwise partial shaping (``ctx.enable_partial`` and
        ``ctx.partial``) while the lift or step executes, towards the plan's
        desired direction, on the joints the foot placement leaves alone,
        with the placement's own inertia rate ``J_FP qdot_FP`` compensated.
        For No Action (nothing to execute) partial shaping is whole-body
-       shaping towards the plan's desired direction for the whole fall,
-       unless whole-body shaping (3) is switched on, which then takes over.
-    5. ``qdot = shaping_velocity(...)`` on the allowed joints: every joint
+       shaping towards the plan's desired direction from the control
+       trigger on, until whole-body shaping (3) takes over.
+    5. Never towards a grown object: once the fall has a direction of its
+       own (the CoM moved ``min_displacement`` from the control trigger),
+       shaping runs only if no direction on the arc from the monitored
+       direction to the shaping direction scores worse than the monitored
+       one (and than 1, the safe bound)
+       (``kernels.scoring.worst_score_on_arc``). Before that the plan's
+       desired direction stands: it is the bisector nearest the planner's
+       prediction, so the turn towards it crosses no object.
+    6. ``qdot = shaping_velocity(...)`` on the allowed joints: every joint
        except the placement's (partial) and except the legs of soles in
        contact other than the pivot foot's (they are on the floor). Zero
        where no shaping is on, or no safe region exists.
@@ -335,8 +368,10 @@ class InertiaShaper:
       gain, damping, max_angle, pd_floor: of ``shaping_velocity`` /
         ``desired_inertia``.
       speed_fraction: share of the joint speed limits shaping may use.
-      use_legs: shaping may move leg joints (see 5).
+      use_legs: shaping may move leg joints (see 6).
       min_displacement: m, see 2.
+      min_inclination: rad, capture_margin: m, when a fall is certain (3).
+      min_unsafe_depth: rad, when it is surely unsafe (3).
       w1: the score weight (the planner's default).
       anchored: anchor the Jacobian on the pivot foot (True) or the root.
     """
@@ -347,6 +382,9 @@ class InertiaShaper:
     max_angle: float = ik.DEFAULT_MAX_ANGLE
     pd_floor: float = ik.DEFAULT_PD_FLOOR
     min_displacement: float = DEFAULT_MIN_DISPLACEMENT
+    min_inclination: float = DEFAULT_MIN_INCLINATION
+    capture_margin: float = DEFAULT_CAPTURE_MARGIN
+    min_unsafe_depth: float = DEFAULT_MIN_UNSAFE_DEPTH
     speed_fraction: float = DEFAULT_SPEED_FRACTION
     use_legs: bool = True
     w1: float = 0.5
@@ -386,16 +424,22 @@ class InertiaShaper:
         vec_dir = jnp.where(use_disp, delta, vel[:2])
         theta = safe_atan2(vec_dir[1], vec_dir[0])
         any_region = jnp.any(ctx.regions.valid)
-        unsafe = score_directions(theta, ctx.regions, self.w1) > 1.0
+        now = score_directions(theta, ctx.regions, self.w1)
+        unsafe = unsafe_depth(theta, ctx.regions) >= jnp.maximum(self.min_unsafe_depth, 1e-6)
         whole_dir = nearest_safe_bisector(theta, ctx.regions)
+        bound = jnp.maximum(now, 1.0)
+        clear_whole = worst_score_on_arc(theta, whole_dir, ctx.regions, self.w1) <= bound
+        clear_partial = ~use_disp | (worst_score_on_arc(theta, desired, ctx.regions, self.w1) <= bound)
+        certain = ((mjx_state.trunk_inclination(d, robot) >= self.min_inclination)
+                   & (pivot.capture_outside > self.capture_margin))
 
         t = jnp.asarray(t, dtype)
         in_place = t < es.t_end
         is_na = es.sign == 0
-        start_whole = ctx.enable_whole & ~in_place & unsafe & any_region & ~state.whole_active
+        start_whole = ctx.enable_whole & ~in_place & certain & unsafe & clear_whole & any_region & ~state.whole_active
         whole = state.whole_active | start_whole
-        partial = (ctx.enable_partial & ctx.partial & jnp.isfinite(desired) & any_region
-                   & (in_place | (is_na & ~ctx.enable_whole)) & ~whole)
+        partial = (ctx.enable_partial & ctx.partial & jnp.isfinite(desired) & any_region & clear_partial
+                   & (in_place | is_na) & ~whole)
         on = whole | partial
         direction = jnp.where(whole, whole_dir, jnp.where(jnp.isfinite(desired), desired, theta))
 
@@ -431,7 +475,10 @@ class InertiaShaper:
 
 
 __all__ = [
+    "DEFAULT_CAPTURE_MARGIN",
     "DEFAULT_MIN_DISPLACEMENT",
+    "DEFAULT_MIN_INCLINATION",
+    "DEFAULT_MIN_UNSAFE_DEPTH",
     "DEFAULT_SPEED_FRACTION",
     "InertiaShaper",
     "Pivot",

@@ -104,7 +104,7 @@ def validate(
     planner_config: PlannerConfig,
     robot_params: RobotParams,
     tables: Optional[GeomTables] = None,
-    controller: str = "placement",
+    controller: str = "all",
     shaper: Optional[sh.InertiaShaper] = None,
 ) -> Validation:
     """The validation tier of a batch: pass 1, the planner on the latched states, pass 2.
@@ -117,7 +117,8 @@ def validate(
         ``plan_fall``. robot_params: ``robot.planner_params()``.
       tables: GeomTables.
       controller: one of :data:`CONTROLLER_VARIANTS`: ``"none"``,
-        ``"placement"``, ``"partial"``, ``"all"`` (``mjxfall.sim.controller``).
+        ``"placement"``, ``"partial"``, ``"all"`` (the default: the paper's
+        full controller; ``mjxfall.sim.controller``).
       shaper: the ``InertiaShaper`` of ``"partial"`` / ``"all"`` (default
         ``InertiaShaper(robot)``).
 

@@ -38,8 +38,9 @@ optional ``[robot]`` (the planner's robot circle and height) and
   ``rest_radius_m``, ``rest_angle_deg``, ``rest_time_s``, the
   standing band ``standing_band`` and ``max_inclination_deg``.
 ``[controller]``
-  ``variant``: ``placement`` | ``partial`` | ``all``, the controller of the
-  validate and oracle tiers (``grid.controller_variants`` runs an ablation instead).
+  ``variant``: ``placement`` | ``partial`` | ``all`` (the default: the
+  paper's full controller), the controller of the validate and oracle
+  tiers (``grid.controller_variants`` runs an ablation instead).
 
 Relative paths are looked up next to the sweep file, then in the current
 folder, then in the project folder (where ``models/`` lives).
@@ -419,7 +420,7 @@ class ControllerTable(_Strict):
     """``[controller]``: the controller variant of the validate and oracle tiers (``grid.controller_variants``
     overrides it with an ablation)."""
 
-    variant: Literal["placement", "partial", "all"] = "placement"
+    variant: Literal["placement", "partial", "all"] = "all"
 
 
 class SweepFile(_Strict):
