@@ -53,8 +53,10 @@ def pytest_collection_modifyitems(session, config, items):
     items.sort(key=lambda item: rank.get(item.nodeid.split("::", 1)[0], len(rank)))
 
 
+@pytest.hookimpl(optionalhook=True)  # a plain pytest run without xdist ignores it
 def pytest_xdist_make_scheduler(config, log):
-    """xdist's file-at-a-time scheduling, with the files of SHARED_SCOPES joined to their partner's scope."""
+    """xdist's file-at-a-time scheduling (whatever ``--dist`` says), with the files of SHARED_SCOPES joined to
+    their partner's scope."""
     from xdist.scheduler import LoadFileScheduling
 
     class SharedFileScheduling(LoadFileScheduling):
