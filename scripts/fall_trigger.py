@@ -17,7 +17,7 @@ traced: one compiled program serves them all) and measures, per setting:
 * falls: pushes whose baseline fell (a later trigger leaves the balance
   controller running longer, so some falls it prevents).
 
-The definitions are ``mjxfall.report.tables.trigger_stats``'s. Prints a
+The figures are ``mjxfall.report.tables.trigger_stats``'s. Prints a
 table and writes JSON (default ``out/fall_trigger.json``).
 
     .venv/bin/python scripts/fall_trigger.py [--margins 0 0.01 0.02 0.04] [--limits 30]
@@ -35,6 +35,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -43,6 +44,7 @@ from mujoco import mjx  # noqa: E402
 
 from mjxfall.kernels.planner import default_planner_config  # noqa: E402
 from mjxfall.kernels.push import Push  # noqa: E402
+from mjxfall.report.tables import trigger_stats  # noqa: E402
 from mjxfall.robot import load_robot  # noqa: E402
 from mjxfall.sim import rollout  # noqa: E402
 from mjxfall.sim.outcomes import Status  # noqa: E402
@@ -50,32 +52,28 @@ from mjxfall.sweep.config import load_scene  # noqa: E402
 
 
 def trigger_row(p1, fall_margin: float, limit_deg: float) -> dict:
-    """The false-alarm / lead-time figures of one pass-1 result (host arrays)."""
+    """The false-alarm / lead-time figures of one pass-1 result (host arrays): the report's ``trigger_stats``."""
     trig = np.asarray(p1.fall_triggered)
-    out = p1.outcome
-    fell = np.asarray(out.fell) & (np.asarray(out.status) == Status.FELL)
-    lead = (np.asarray(out.touchdown_time) - np.asarray(p1.fall_time))[trig & fell]
-    caught = trig & (np.asarray(out.status) == Status.CAUGHT)
-    delayed = trig & (np.asarray(out.status) == Status.DELAYED)
-
-    def q(x, p):
-        return float(np.percentile(x, p)) if len(x) else float("nan")
-
-    n_trig = int(trig.sum())
-    false = int((trig & ~fell).sum())
+    status = np.asarray(p1.outcome.status)
+    stats = trigger_stats(pd.DataFrame({
+        "fall_triggered": trig,
+        "baseline_fell": np.asarray(p1.outcome.fell),
+        "baseline_touchdown_time_s": np.asarray(p1.outcome.touchdown_time),
+        "fall_trigger_time_s": np.asarray(p1.fall_time),
+    }))
     return {
         "fall_margin_m": fall_margin,
         "inclination_limit_deg": limit_deg,
-        "pushes": int(len(trig)),
-        "triggers": n_trig,
-        "false_alarms": false,
-        "false_alarm_pct": 100.0 * false / n_trig if n_trig else float("nan"),
-        "false_caught": int(caught.sum()),
-        "false_delayed": int(delayed.sum()),
-        "missed_falls": int((~trig & fell).sum()),
-        "baseline_falls": int(fell.sum()),
-        "lead_median_s": q(lead, 50),
-        "lead_p10_s": q(lead, 10),
+        "pushes": stats["pushes"],
+        "triggers": stats["fall triggers"],
+        "false_alarms": stats["false alarms"],
+        "false_alarm_pct": stats["false alarms (% of triggers)"],
+        "false_caught": int((trig & (status == Status.CAUGHT)).sum()),
+        "false_delayed": int((trig & (status == Status.DELAYED)).sum()),
+        "missed_falls": stats["baseline falls missed (no trigger)"],
+        "baseline_falls": int(np.asarray(p1.outcome.fell).sum()),
+        "lead_median_s": stats["lead time median (s)"],
+        "lead_p10_s": stats["lead time p10 (s)"],
     }
 
 
