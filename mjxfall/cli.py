@@ -7,6 +7,7 @@ and exit code 2; no partial output is left behind.
 from __future__ import annotations
 
 import json
+import math
 import pathlib
 import sys
 from typing import Annotated, Optional
@@ -15,6 +16,7 @@ import typer
 
 from mjxfall.store import StoreError
 from mjxfall.sweep.config import ConfigError
+from mjxfall.sweep.watchdog import DEFAULT_STALL_TIMEOUT_S
 
 app = typer.Typer(
     add_completion=False,
@@ -188,12 +190,16 @@ def sweep(
         Optional[str], typer.Option(help="plan | validate | oracle (default: the file's [sweep] tier).")
     ] = None,
     force: Annotated[bool, typer.Option("--force", help="Start over: delete the dataset in --out first.")] = False,
-    backend: Annotated[str, typer.Option(help="local | ray (Ray tasks; pip install 'mjxfall[ray]').")] = "local",
+    backend: Annotated[str, typer.Option(help="local | ray (Ray tasks; pip install 'mjxfall\\[ray]').")] = "local",
     ray_address: Annotated[
         Optional[str], typer.Option(help="Ray cluster address (default: start a local one).")
     ] = None,
     ray_cpus: Annotated[Optional[int], typer.Option(help="CPUs of a local Ray cluster.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    stall_timeout: Annotated[
+        float, typer.Option(help="Seconds a shard may go without progress (no new stage, CPU idle) before the sweep "
+                                 "ends with an error, keeping the finished shards; 0: never (local backend).")
+    ] = DEFAULT_STALL_TIMEOUT_S,
 ) -> None:
     """Run a grid of pushes into a Parquet dataset; resumes an interrupted run by default."""
     from rich.console import Console
@@ -204,6 +210,8 @@ def sweep(
 
     if backend not in BACKENDS:
         raise UserError(f"--backend: must be one of {', '.join(BACKENDS)} (got {backend!r})")
+    if not math.isfinite(stall_timeout) or stall_timeout < 0:
+        raise UserError(f"--stall-timeout: must be a number of seconds >= 0 (got {stall_timeout})")
     if ray_cpus is not None and ray_cpus < 1:
         raise UserError(f"--ray-cpus: must be >= 1 (got {ray_cpus})")
     if backend == "ray":
@@ -233,7 +241,7 @@ def sweep(
     if state == "resume":
         console.print(f"resuming the sweep in {out} (config sha256 {config.sha256[:12]})")
     stats = run_sweep(config, dataset, force=force, backend=backend, progress=not quiet, console=console,
-                      ray_address=ray_address, ray_num_cpus=ray_cpus)
+                      ray_address=ray_address, ray_num_cpus=ray_cpus, stall_timeout_s=stall_timeout)
     _print_sweep_summary(config, out, stats)
 
 

@@ -65,3 +65,26 @@ def pytest_xdist_make_scheduler(config, log):
             return SHARED_SCOPES.get(scope, scope)
 
     return SharedFileScheduling(config, log)
+
+
+# --------------------------------------------------------------------------
+# Where the suite's time goes: MJXFALL_COMPILE_LOG=FILE appends one line per XLA compile
+# (test id, seconds), to find the tests that compile the most.
+
+_CURRENT_TEST = {"id": "collection"}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    _CURRENT_TEST["id"] = item.nodeid
+
+
+if os.environ.get("MJXFALL_COMPILE_LOG"):
+    import jax.monitoring
+
+    def _log_compile(event: str, seconds: float, **kwargs) -> None:
+        if event.endswith("backend_compile_duration"):
+            with open(os.environ["MJXFALL_COMPILE_LOG"], "a") as log:
+                log.write(f"{_CURRENT_TEST['id']}\t{seconds:.3f}\n")
+
+    jax.monitoring.register_event_duration_secs_listener(_log_compile)

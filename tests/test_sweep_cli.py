@@ -297,3 +297,55 @@ def test_sweeps_of_different_configs_share_the_robot_and_mjx_model(plan_config, 
     a, b, c = (runner.context(cfg, 0, 0) for cfg in (plan, validate, other))
     assert a.robot is b.robot is c.robot
     assert a.mx is None and b.mx is not None and b.mx is c.mx
+
+
+# --------------------------------------------------------------------------
+# Stalls
+
+STUCK_CHILD = r"""
+import sys, threading
+from mjxfall.cli import main
+from mjxfall.sweep import runner
+
+real = runner.compute_shard
+calls = []
+
+def second_shard_blocks(config, shard, on_stage=None):
+    calls.append(shard.id)
+    if len(calls) == 2:
+        if on_stage is not None:
+            on_stage("a deliberately stuck shard")
+        threading.Event().wait()  # blocks with the CPU idle, as a deadlocked XLA call does
+    return real(config, shard, on_stage)
+
+runner.compute_shard = second_shard_blocks
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_stuck_shard_ends_the_sweep_keeping_finished_shards(workdir, capsys):
+    from mjxfall.sweep.watchdog import EXIT_STALLED
+
+    cfg = _write(workdir, "stuck.toml", KILL_TOML.replace('name = "cli_kill"', 'name = "cli_stuck"'))
+    out = workdir / "stuck"
+    proc = subprocess.run([sys.executable, "-c", STUCK_CHILD, "sweep", str(cfg), "--out", str(out), "--quiet",
+                           "--stall-timeout", "3"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == EXIT_STALLED, proc.stderr[-2000:]
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert lines[-1].startswith("error: shard ") and "stalled: no progress for" in lines[-1], proc.stderr
+    assert "waiting on a deliberately stuck shard" in lines[-1] and "1 finished shard kept" in lines[-1]
+    assert sum(line.startswith("error:") for line in lines) == 1
+    files = store.shard_files(out)
+    assert len(files) == 1
+    assert len(pd.read_parquet(files[0])) == CHUNK
+    assert not [p for p in out.rglob("*") if p.name.startswith(".")], "temporary files remain"
+    rc, text, err = _run(["sweep", cfg, "--out", out, "--quiet"], capsys)  # the same command resumes
+    assert rc == 0, err
+    assert "1 already done" in " ".join(text.split())
+    assert len(store.read_dataset(out)) == 48
+
+
+def test_stall_timeout_must_be_a_number_of_seconds(plan_config, tmp_path, capsys):
+    rc, _, err = _run(["sweep", plan_config, "--out", tmp_path / "o", "--stall-timeout", "-1"], capsys)
+    assert rc == 2 and "--stall-timeout" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()

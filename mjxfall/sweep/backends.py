@@ -22,6 +22,7 @@ from mjxfall.sweep.config import ResolvedSweep
 from mjxfall.sweep.devices import CACHE_ENV
 from mjxfall.sweep.grid import Shard, plan_shards
 from mjxfall.sweep.runner import ShardSink
+from mjxfall.sweep.watchdog import DEFAULT_STALL_TIMEOUT_S, StallWatchdog
 
 BACKENDS = ("local", "ray")
 
@@ -86,16 +87,21 @@ def pending_shards(config: ResolvedSweep, dataset: ShardSink) -> tuple[list[Shar
 
 
 def run_local(config: ResolvedSweep, todo: list[Shard], dataset: ShardSink,
-              on_done: Callable[[Shard, dict], None]) -> None:
+              on_done: Callable[[Shard, dict], None], watchdog: Optional[StallWatchdog] = None) -> None:
+    """Run the shards one after another in this process, watched for stalls (``watchdog``, off when None)."""
     from mjxfall.sweep import runner
 
     # Testing hook: seconds to wait after each shard (the interruption test kills a sweep part-way).
     delay = float(os.environ.get("MJXFALL_SHARD_DELAY_S", "0") or 0)
-    for shard in todo:
-        runner.run_shard(config, shard, dataset)
-        on_done(shard, dict(runner.LAST_TIMING))
-        if delay > 0:
-            time.sleep(delay)
+    watchdog = watchdog or StallWatchdog(0)
+    with watchdog:
+        for shard in todo:
+            watchdog.stage("compiling or loading its programs", shard=shard.id)
+            runner.run_shard(config, shard, dataset, on_stage=watchdog.stage)
+            watchdog.shard_done(shard.id)
+            on_done(shard, dict(runner.LAST_TIMING))
+            if delay > 0:
+                time.sleep(delay)
 
 
 def _ray_task(config: ResolvedSweep, shard: Shard, dataset: ShardSink):
@@ -136,8 +142,13 @@ def run_ray(config: ResolvedSweep, todo: list[Shard], dataset: ShardSink, on_don
 
 def run_sweep(config: ResolvedSweep, dataset: DatasetFolder, *, force: bool = False, backend: str = "local",
               progress: bool = True, console=None, ray_address: Optional[str] = None,
-              ray_num_cpus: Optional[int] = None) -> SweepStats:
+              ray_num_cpus: Optional[int] = None, stall_timeout_s: float = DEFAULT_STALL_TIMEOUT_S) -> SweepStats:
     """Run (or resume) a sweep into a dataset folder (``mjxfall.store.Dataset(out)``).
+
+    The local backend ends the process with a one-line error (exit status
+    :data:`~mjxfall.sweep.watchdog.EXIT_STALLED`) when a shard shows no
+    progress for ``stall_timeout_s`` seconds (:mod:`mjxfall.sweep.watchdog`;
+    0 turns it off); the finished shards stay, and the same command resumes.
 
     Raises:
       mjxfall.store.StoreError: the folder holds another config's dataset
@@ -183,7 +194,9 @@ def run_sweep(config: ResolvedSweep, dataset: DatasetFolder, *, force: bool = Fa
             bar.update(task, advance=shard.size, **fields)
 
         if backend == "local":
-            run_local(config, todo, dataset, on_done)
+            watchdog = StallWatchdog(stall_timeout_s)
+            watchdog.kept_in = str(dataset.path)
+            run_local(config, todo, dataset, on_done, watchdog)
         else:
             run_ray(config, todo, dataset, on_done, address=ray_address, num_cpus=ray_num_cpus)
     stats.wall_s = time.perf_counter() - start

@@ -24,7 +24,7 @@ import dataclasses
 import functools
 import pathlib
 import time
-from typing import Optional, Protocol
+from typing import Callable, Optional, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -268,8 +268,14 @@ def oracle_rows(res, count: int) -> dict:
 # One shard
 
 
-def compute_shard(config: ResolvedSweep, shard: Shard) -> pd.DataFrame:
-    """The rows of one shard (no I/O)."""
+def compute_shard(config: ResolvedSweep, shard: Shard,
+                  on_stage: Optional[Callable[[str], None]] = None) -> pd.DataFrame:
+    """The rows of one shard (no I/O).
+
+    ``on_stage`` hears what the shard waits on next (the stall watchdog's
+    progress, :mod:`mjxfall.sweep.watchdog`).
+    """
+    on_stage = on_stage or (lambda stage: None)
     ctx = context(config, shard.model, shard.scene)
     grid = push_grid(config, shard.model)
     size = config.chunk_size
@@ -279,6 +285,7 @@ def compute_shard(config: ResolvedSweep, shard: Shard) -> pd.DataFrame:
     planner = ctx.planner_configs[shard.variant]
     n = shard.size
     if config.tier == "plan":
+        on_stage(f"the planner ({n} pushes)")
         rows = jnp.asarray(objects[:, :3])
         result = jax.block_until_ready(_plan_kernel(pushes, rows, ctx.params, planner))
         cols = plan_tier_columns(result, n)
@@ -290,6 +297,7 @@ def compute_shard(config: ResolvedSweep, shard: Shard) -> pd.DataFrame:
         batched = _place(jnp.broadcast_to(jnp.asarray(objects), (size,) + objects.shape))
         rollout_config = ctx.rollout_configs[shard.variant]
         variants, as_column = controller_variants(config)
+        on_stage(f"MJX validation ({n} pushes: pass 1, the planner, pass 2 of {', '.join(variants)})")
         vals = validate_variants(ctx.mx, ctx.robot, pushes, batched, rollout_config, planner, ctx.params,
                                  variants=tuple(variants))
         per_variant = []
@@ -297,8 +305,14 @@ def compute_shard(config: ResolvedSweep, shard: Shard) -> pd.DataFrame:
             val = jax.block_until_ready(vals[name])
             cols = validate_rows(val, n, names, ctx.bodies)
             if config.tier == "oracle":
+                def candidate_done(done, total, name=name):
+                    left = f"candidate {done + 1} of {total}" if done < total else "its summary"
+                    on_stage(f"the oracle ({n} pushes, controller {name}): {left}")
+
+                on_stage(f"the oracle ({n} pushes, controller {name}): its first candidate")
                 res = oracle(ctx.mx, ctx.robot, pushes, batched, val, rollout_config, planner,
-                             None if name == "none" else controller_for(name, ctx.robot), robot_params=ctx.params)
+                             None if name == "none" else controller_for(name, ctx.robot), robot_params=ctx.params,
+                             progress=candidate_done)
                 cols.update(oracle_rows(res, n))
             per_variant.append(cols)
         if as_column:  # rows (push, variant), the variant fastest; push_id is the push's
@@ -339,18 +353,24 @@ class ShardSink(Protocol):
         """Write the shard's rows atomically; returns the file."""
 
 
-def run_shard(config: ResolvedSweep, shard: Shard, sink: ShardSink) -> pathlib.Path:
-    """Compute one shard and hand its rows to ``sink`` (which writes its file atomically); returns the file."""
+def run_shard(config: ResolvedSweep, shard: Shard, sink: ShardSink,
+              on_stage: Optional[Callable[[str], None]] = None) -> pathlib.Path:
+    """Compute one shard and hand its rows to ``sink`` (which writes its file atomically); returns the file.
+
+    ``on_stage`` as in :func:`compute_shard`; it also hears the write.
+    """
     enable_compile_cache()
     ctx = context(config, shard.model, shard.scene)
     key = (shard.variant, config.tier)
     first = key not in ctx.seen
     tick = time.perf_counter()
-    frame = compute_shard(config, shard)
+    frame = compute_shard(config, shard, on_stage)
     seconds = time.perf_counter() - tick
     ctx.seen.add(key)
     LAST_TIMING.clear()
     LAST_TIMING.update(seconds=seconds, first_call=first, pushes=shard.size)
+    if on_stage is not None:
+        on_stage("writing its Parquet file")
     return sink.write(config, shard, frame)
 
 
