@@ -110,7 +110,6 @@ def plan(
     ] = None,
 ) -> None:
     """Plan the fall of one push and draw it (the paper's Figure 1 view)."""
-    import math
 
     if not math.isfinite(direction):
         raise UserError(f"--direction: must be a finite number of degrees (got {direction})")
@@ -131,6 +130,9 @@ def plan(
             robot = load_robot(None, model).planner_params()
         except RobotSpecError as exc:
             raise UserError(str(exc)) from None
+    standing = float(robot.height) if robot is not None else float(spec.robot.height)
+    if height is not None and height > standing:
+        raise UserError(f"--height: a push at {height:g} m is above the robot (standing height {standing:.3f} m)")
 
     from mjxfall.report import plots
     from mjxfall.sweep.single import plan_one
@@ -164,11 +166,11 @@ def plan(
     table = Table(title="candidates (valid ones, best first)")
     for col in ("#", "strategy", "target (m)", "direction (deg)", "score", "touchdown (s)"):
         table.add_column(col, justify="right")
-    for c in sorted((c for c in report["candidates"] if c["valid"]), key=lambda c: c["score"])[:12]:
+    valid = [c for c in report["candidates"] if c["valid"]]
+    for c in sorted(valid, key=lambda c: math.inf if c["score"] is None else c["score"])[:12]:
         target = "" if c["target_m"] is None else f"({c['target_m'][0]:+.2f}, {c['target_m'][1]:+.2f})"
-        table.add_row(
-            str(c["index"]), c["strategy"], target, f"{c['direction_deg']:.1f}", f"{c['score']:.3f}", f"{c['time_s']:.2f}"
-        )
+        table.add_row(str(c["index"]), c["strategy"], target, f"{c['direction_deg']:.1f}", _fmt_score(c["score"]),
+                      f"{c['time_s']:.2f}")
     console.print(table)
     shaping = f", partial inertia shaping towards {p['desired_direction_deg']:.1f} deg" if p["partial_shaping"] else ""
     flag = " (unavoidable: no safe region)" if p["unavoidable"] else ""
@@ -177,9 +179,14 @@ def plan(
     else:
         console.print(
             f"chosen: [bold]{p['strategy']}[/bold] -> falls towards {p['predicted_direction_deg']:.1f} deg, "
-            f"score {p['predicted_score']:.3f}{shaping}{flag}"
+            f"score {_fmt_score(p['predicted_score'])}{shaping}{flag}"
         )
     console.print(f"picture: {out}")
+
+
+def _fmt_score(score) -> str:
+    """A candidate's score for the table; None (JSON's infinity: the direction is in no safe region) as "inf"."""
+    return "inf" if score is None else f"{score:.3f}"
 
 
 @app.command()
@@ -225,6 +232,9 @@ def sweep(
 
         if not oracle_available():
             raise UserError("--tier oracle: mjxfall.sim.oracle is not available in this installation")
+    from mjxfall.sweep.runner import check_models_run_in_mjx
+
+    check_models_run_in_mjx(config)
     from mjxfall.sweep.devices import chunk_multiple
 
     ndev = chunk_multiple()

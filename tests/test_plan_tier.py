@@ -80,9 +80,31 @@ def test_plan_command_json_and_picture(tmp_path, capsys):
     assert out.read_bytes()[:4] == b"\x89PNG"
 
 
+#: Eight tall objects in a ring 0.9 m out: every fall direction is blocked (the paper's unavoidable case).
+RING_SCENE = "[scene]\nname = \"ring\"\n" + "".join(
+    f"[[scene.objects]]\nname = \"post{k}\"\nx = {0.9 * np.cos(k * np.pi / 4):.4f}\ny = {0.9 * np.sin(k * np.pi / 4):.4f}\n"
+    f"radius = 0.35\nheight = 1.8\n" for k in range(8))
+
+
+def test_plan_command_prints_the_unavoidable_case_in_text_and_json(tmp_path, capsys):
+    scene = tmp_path / "ring.toml"
+    scene.write_text(RING_SCENE)
+    args = ["plan", "--scene", str(scene), "--direction", "0", "--force", "450", "--out", str(tmp_path / "p.png")]
+    assert main(args + ["--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["n_safe_regions"] == 0 and report["plan"]["unavoidable"]
+    assert report["plan"]["strategy"] == "NA" and report["plan"]["predicted_score"] is None
+    assert all(c["score"] is None for c in report["candidates"] if c["valid"])
+    assert main(args) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "0 safe region(s)" in text and "chosen: NA" in text
+    assert "score inf" in text and "(unavoidable: no safe region)" in text
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
+        (["--height", "2.5"], "--height: a push at 2.5 m is above the robot (standing height 1.300 m)"),
         (["--scene", "nowhere.toml"], "nowhere.toml: no such file"),
         (["--force", "-5"], "--force: must be a positive number"),
         (["--direction", "left"], "--direction"),

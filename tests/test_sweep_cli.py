@@ -194,6 +194,8 @@ BAD = {
     "zero_duration": (PLAN_TOML.replace("durations_s = [0.1]", "durations_s = [0.0]"), "grid.durations_s[0]"),
     "object_on_robot": (PLAN_TOML.replace(f'scenes = ["{SCENE}"]', 'scenes = [{name = "x", objects = [{x = 0.1, '
                                           'y = 0.0, radius = 0.2}]}]'), "grid.scenes[0].objects[0]"),
+    "push_above_robot": (PLAN_TOML.replace("durations_s = [0.1]", "durations_s = [0.1]\nheights_m = [0.9, 4.0]"),
+                         "grid.heights_m[1]: a push at 4 m is above model 'asimo_like'"),
 }
 
 
@@ -349,3 +351,24 @@ def test_stall_timeout_must_be_a_number_of_seconds(plan_config, tmp_path, capsys
     rc, _, err = _run(["sweep", plan_config, "--out", tmp_path / "o", "--stall-timeout", "-1"], capsys)
     assert rc == 2 and "--stall-timeout" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_a_model_mjx_cannot_run_gives_one_line_and_nothing_written(tmp_path, capsys):
+    """The ASIMO-like model with the PGS solver, which MuJoCo C runs and MJX does not implement."""
+    models = ROOT / "models"
+    xml = (models / "asimo_like.xml").read_text()
+    assert 'solver="Newton"' in xml
+    (tmp_path / "asimo_like.xml").write_text(xml.replace('solver="Newton"', 'solver="PGS"'))
+    (tmp_path / "pgs.toml").write_text((models / "asimo_like.toml").read_text())
+    cfg = _write(tmp_path, "pgs_sweep.toml", PLAN_TOML.replace('tier = "plan"', 'tier = "validate"').replace(
+        "[grid]", f'[grid]\nmodels = ["{tmp_path / "pgs.toml"}"]'))
+    out = tmp_path / "out"
+    rc, _, err = _run(["sweep", cfg, "--out", out], capsys)
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"error: {cfg}: grid.models[0]: model ") and "cannot run in MJX" in lines[0]
+    assert "PGS" in lines[0]
+    assert not out.exists()
+    rc, _, err = _run(["sweep", cfg, "--out", out, "--tier", "plan", "--quiet"], capsys)  # no MJX at this tier
+    assert rc == 0, err

@@ -744,12 +744,21 @@ def load_sweep(path: str | pathlib.Path, tier: Optional[str] = None) -> Resolved
                         f"{m.robot_radius_m:.3f} m)"
                     )
 
+    heights = _axis_values(g.heights_m)
+    for m in models:
+        for k, h in enumerate(heights):
+            if h > m.height_m:
+                raise ConfigError(
+                    f"{path}: grid.heights_m[{k}]: a push at {h:g} m is above model '{m.name}' (standing height "
+                    f"{m.height_m:.3f} m); push heights must be in (0, {m.height_m:.3f}] m"
+                )
+
     tier = tier or spec.sweep.tier
     grid = ResolvedGrid(
         directions_deg=_axis_values(g.directions_deg),
         forces_n=_axis_values(g.forces_n),
         durations_s=_axis_values(g.durations_s),
-        heights_m=_axis_values(g.heights_m),
+        heights_m=heights,
         direction_jitter_deg=g.direction_jitter_deg,
         force_jitter_n=g.force_jitter_n,
         controller_variants=g.controller_variants,

@@ -33,7 +33,7 @@ import pandas as pd
 
 from mjxfall.kernels.push import plan_push
 from mjxfall.sim.outcomes import STATUS_LABELS
-from mjxfall.sweep.config import ResolvedSweep, model_spec_path
+from mjxfall.sweep.config import ConfigError, ResolvedSweep, model_spec_path
 from mjxfall.sweep.devices import enable_compilation_cache, shard_batch
 from mjxfall.sweep.grid import Shard, first_push_id, push_grid
 from mjxfall.sweep.plan_tier import STRATEGY_LABELS as LABELS
@@ -87,6 +87,28 @@ def _mjx_model(robot):
     from mujoco import mjx
 
     return mjx.put_model(robot.mj_model)
+
+
+def check_models_run_in_mjx(config: ResolvedSweep) -> None:
+    """Put every model of a validate/oracle sweep into MJX once, before anything is written.
+
+    Raises:
+      ConfigError: one line naming the sweep file, the model and what MJX
+        does not implement (for example a solver, or a pair of geom types
+        that collide).
+    """
+    if config.tier not in ("validate", "oracle"):
+        return
+    for i, model in enumerate(config.models):
+        spec = model_spec_path(config, i).resolve()
+        robot = _load_robot(str(spec), spec.stat().st_mtime_ns)
+        try:
+            _mjx_model(robot)
+        except (NotImplementedError, ValueError, TypeError) as exc:
+            what = " ".join(str(exc).split()) or type(exc).__name__
+            raise ConfigError(f"{config.source}: grid.models[{i}]: model '{model.name}' cannot run in MJX "
+                              f"(mujoco.mjx.put_model: {type(exc).__name__}: {what}); the {config.tier} tier needs "
+                              f"it, the plan tier does not") from None
 
 
 def context(config: ResolvedSweep, model: int, scene: int) -> _Context:
@@ -380,5 +402,5 @@ def oracle_available() -> bool:
     return importlib.util.find_spec("mjxfall.sim.oracle") is not None
 
 
-__all__ = ["ShardSink", "compute_shard", "controller_variants", "enable_compile_cache", "oracle_rows",
+__all__ = ["ShardSink", "check_models_run_in_mjx", "compute_shard", "controller_variants", "enable_compile_cache", "oracle_rows",
            "rollout_config", "run_shard", "scene_objects", "validate_rows"]
