@@ -184,6 +184,57 @@ def plan(
     console.print(f"picture: {out}")
 
 
+@app.command("check-model")
+def check_model(
+    spec_file: Annotated[pathlib.Path, typer.Argument(help="Robot spec TOML (e.g. models/asimo_like.toml).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the checks as JSON.")] = False,
+    stand_s: Annotated[float, typer.Option(help="Length of the unpushed stand test, s.")] = 2.5,
+    use_mjx: Annotated[bool, typer.Option("--mjx/--no-mjx", help="Also run the stand test in MJX (compiles).")] = True,
+) -> None:
+    """Check a humanoid for mjxfall: its figures, MJX compatibility, a stand test in MuJoCo C and MJX.
+
+    Exits 1 with one line per problem (and a suggested fix) on stderr.
+    """
+    import contextlib
+
+    with contextlib.redirect_stdout(sys.stderr):  # mujoco.mjx prints to stdout when MuJoCo Warp is absent
+        import mujoco.mjx  # noqa: F401
+    from mjxfall.robot import RobotSpecError, load_robot
+
+    if not (math.isfinite(stand_s) and 0 < stand_s <= 30):
+        raise UserError(f"--stand-s: must be in (0, 30] s (got {stand_s})")
+    try:
+        robot = load_robot(None, spec_file)
+    except RobotSpecError as exc:
+        raise UserError(str(exc)) from None
+    from mjxfall.sim.model_check import check_model as run_checks
+
+    result = run_checks(robot, stand_s=stand_s, use_mjx=use_mjx)
+    if as_json:
+        typer.echo(json.dumps(result.as_json(), indent=2))
+    else:
+        from rich.console import Console
+        from rich.table import Table
+
+        console = Console()
+        fig = Table(title=f"robot '{result.name}' ({result.spec})")
+        fig.add_column("figure")
+        fig.add_column("value", justify="right")
+        for key, value in result.figures.items():
+            fig.add_row(key, f"{value:.4g}" if isinstance(value, float) else str(value))
+        console.print(fig)
+        table = Table(title="checks")
+        for col in ("check", "result", "verdict"):
+            table.add_column(col)
+        for c in result.checks:
+            table.add_row(c.name, c.value, "ok" if c.ok else "[bold red]problem[/bold red]")
+        console.print(table)
+    for c in result.problems:
+        print(f"problem: {result.name}: {c.name}: {c.value}; fix: {c.fix}", file=sys.stderr)
+    if result.problems:
+        raise typer.Exit(code=1)
+
+
 def _fmt_score(score) -> str:
     """A candidate's score for the table; None (JSON's infinity: the direction is in no safe region) as "inf"."""
     return "inf" if score is None else f"{score:.3f}"
@@ -309,7 +360,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     """Console entry point: run the app, turning user errors into one line and exit 2."""
     command = typer.main.get_command(app)
     try:
-        command.main(args=argv, prog_name="mjxfall", standalone_mode=False)
+        code = command.main(args=argv, prog_name="mjxfall", standalone_mode=False)
+        if isinstance(code, int) and code:  # a command's typer.Exit(code), returned by click here
+            return code
     except (ConfigError, UserError, StoreError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE

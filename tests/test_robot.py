@@ -22,6 +22,7 @@ from mujoco import mjx
 
 from mjxfall.kernels.robot_params import RobotParams
 from mjxfall.robot import RobotModel, RobotSpecError, load_robot, nominal_data
+from mjxfall.sim.model_check import trunk_force_rollout
 from mjxfall.sim.pd import joint_pd_torques, pd_ctrl, torques_to_ctrl
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -71,31 +72,9 @@ def _c_rollout(robot: RobotModel, forces: np.ndarray) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def mjx_rollout(asimo):
-    """The same loop in MJX: one jitted lax.scan of mjx.step, compiled once."""
-    mx = mjx.put_model(asimo.mj_model)
-    trunk = asimo.trunk_body
-    nbody = asimo.mj_model.nbody
-    q_nom = jnp.asarray(asimo.nominal_joints, dtype=jnp.float32)
-
-    def step(dx, force):
-        ctrl = pd_ctrl(asimo, dx.qpos, dx.qvel, q_nom)
-        xfrc = jnp.zeros((nbody, 6), dtype=jnp.float32).at[trunk, :3].set(force)
-        dx = mjx.step(mx, dx.replace(ctrl=ctrl, xfrc_applied=xfrc))
-        return dx, (dx.subtree_com[trunk], jnp.all(jnp.isfinite(dx.qpos)))
-
-    @jax.jit
-    def rollout(qpos0, forces):
-        dx0 = mjx.make_data(mx).replace(qpos=qpos0)
-        _, out = jax.lax.scan(step, dx0, forces)
-        return out
-
-    qpos0 = jnp.asarray(asimo.nominal_qpos, dtype=jnp.float32)
-
-    def run(forces: np.ndarray):
-        com, finite = rollout(qpos0, jnp.asarray(forces, dtype=jnp.float32))
-        return np.asarray(com, dtype=np.float64), np.asarray(finite)
-
-    return run
+    """The same loop in MJX: one jitted lax.scan of mjx.step (``mjxfall check-model``'s stand test), compiled
+    once."""
+    return trunk_force_rollout(asimo)
 
 
 # --------------------------------------------------------------------------
