@@ -22,7 +22,7 @@ from mujoco import mjx
 
 from mjxfall.kernels.robot_params import RobotParams
 from mjxfall.robot import RobotModel, RobotSpecError, load_robot, nominal_data
-from mjxfall.sim.model_check import trunk_force_rollout
+from mjxfall.sim.model_check import stand_rollout_c, trunk_force_rollout
 from mjxfall.sim.pd import joint_pd_torques, pd_ctrl, torques_to_ctrl
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -58,15 +58,8 @@ def _push_profile(robot: RobotModel, force: float, n_steps: int) -> np.ndarray:
 
 def _c_rollout(robot: RobotModel, forces: np.ndarray) -> np.ndarray:
     """MuJoCo C: joint PD holding the nominal pose, trunk forces per step; CoM per step."""
-    m = robot.mj_model
-    d = nominal_data(robot)
-    coms = np.empty((len(forces), 3))
-    for i, f in enumerate(forces):
-        d.ctrl[:] = pd_ctrl(robot, d.qpos, d.qvel, robot.nominal_joints)
-        d.xfrc_applied[robot.trunk_body, :3] = f
-        mujoco.mj_step(m, d)
-        coms[i] = d.subtree_com[robot.trunk_body]
-    assert np.all(np.isfinite(d.qpos))
+    coms, finite, _ = stand_rollout_c(robot, forces)
+    assert finite
     return coms
 
 
