@@ -23,7 +23,7 @@ from mujoco import mjx
 from mjxfall.kernels.robot_params import RobotParams
 from mjxfall.robot import RobotModel, RobotSpecError, load_robot, nominal_data
 from mjxfall.sim.model_check import stand_rollout_c, trunk_force_rollout
-from mjxfall.sim.pd import joint_pd_torques, pd_ctrl, torques_to_ctrl
+from mjxfall.sim.pd import joint_pd_torques, torques_to_ctrl
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 MODELS = ROOT / "models"
