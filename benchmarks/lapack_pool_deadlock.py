@@ -10,7 +10,7 @@ runs in a fresh process with a time limit, so a hang reads as ``deadlocked``.
 ``mjxfall.sim.lapack_guard`` (installed by ``import mjxfall.sim``) maps the
 batch in chunks that jaxlib runs inline.
 
-    python benchmarks/lapack_pool_deadlock.py                # table + out/lapack_pool_deadlock.json
+    python benchmarks/lapack_pool_deadlock.py                # table + benchmarks/results/lapack_pool_deadlock.json
     python benchmarks/lapack_pool_deadlock.py --limit-s 30
 
 The deadlock needs a pool of fewer threads than calls at once: on a machine
@@ -72,7 +72,7 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=2000, help="loop iterations")
     parser.add_argument("--batches", type=int, nargs="+", default=[8, 64, 256])
     parser.add_argument("--limit-s", type=float, default=60.0, help="seconds before a case counts as deadlocked")
-    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("out/lapack_pool_deadlock.json"))
+    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("benchmarks/results/lapack_pool_deadlock.json"))
     args = parser.parse_args(argv)
 
     from mjxfall.sim.lapack_guard import LAPACK_INLINE_FLOP, chunk_size, pool_threads
