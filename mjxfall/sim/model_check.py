@@ -156,6 +156,15 @@ def _support_check_of(p) -> Check:
                  "to bring it over the feet, or check [soles] (their size and place)")
 
 
+MJX_REFUSALS = (NotImplementedError, ValueError, TypeError)
+"""What ``mjx.put_model`` raises for a model MJX cannot run."""
+
+
+def refusal_text(exc: BaseException) -> str:
+    """A ``put_model`` refusal on one line: its type and message."""
+    return f"{type(exc).__name__}: {' '.join(str(exc).split()) or type(exc).__name__}"
+
+
 def _mjx_check(robot) -> tuple[Check, bool]:
     import jax
     import jax.numpy as jnp
@@ -163,13 +172,13 @@ def _mjx_check(robot) -> tuple[Check, bool]:
 
     try:
         mx = mjx.put_model(robot.mj_model)
-    except (NotImplementedError, ValueError, TypeError) as exc:
-        what = " ".join(str(exc).split()) or type(exc).__name__
+    except MJX_REFUSALS as exc:
+        what = refusal_text(exc)
         fix = "change that option of the MJCF (<option>) to one MJX implements"
         if "collisions not implemented" in what:
             fix = ("exclude that pair of geom types from colliding (contype/conaffinity, or <contact><exclude>), "
                    "or replace one of the geoms by a type MJX collides (box, capsule, sphere, mesh)")
-        return Check("MJX (mjx.put_model, one step)", f"{type(exc).__name__}: {what}", False, fix), False
+        return Check("MJX (mjx.put_model, one step)", what, False, fix), False
     dx = mjx.make_data(mx).replace(qpos=jnp.asarray(robot.nominal_qpos, jnp.float32))
     dx = jax.jit(mjx.step)(mx, dx)
     if not bool(jnp.all(jnp.isfinite(dx.qpos))):

@@ -99,15 +99,16 @@ def check_models_run_in_mjx(config: ResolvedSweep) -> None:
     """
     if config.tier not in ("validate", "oracle"):
         return
+    from mjxfall.sim.model_check import MJX_REFUSALS, refusal_text
+
     for i, model in enumerate(config.models):
         spec = model_spec_path(config, i).resolve()
         robot = _load_robot(str(spec), spec.stat().st_mtime_ns)
         try:
             _mjx_model(robot)
-        except (NotImplementedError, ValueError, TypeError) as exc:
-            what = " ".join(str(exc).split()) or type(exc).__name__
+        except MJX_REFUSALS as exc:
             raise ConfigError(f"{config.source}: grid.models[{i}]: model '{model.name}' cannot run in MJX "
-                              f"(mujoco.mjx.put_model: {type(exc).__name__}: {what}); the {config.tier} tier needs "
+                              f"(mujoco.mjx.put_model: {refusal_text(exc)}); the {config.tier} tier needs "
                               f"it, the plan tier does not") from None
 
 
