@@ -84,6 +84,8 @@ class NumpyRobot:
     lift_time: np.ndarray
     landing_time: np.ndarray
     min_foot_gap: np.ndarray
+    stance_sole_scale: np.ndarray
+    lift_unload_time: np.ndarray
 
     @property
     def robot_radius(self):
@@ -542,7 +544,9 @@ def allowable_step(target, stance_center, stance_yaw, swing, leg_spread, min_foo
 
 
 def _fall(pos, vel, centers, yaws, contact, robot: NumpyRobot, config: NumpyConfig):
-    polygon, mask = support_polygon(centers, yaws, robot.sole_half_extents, contact)
+    # One sole alone counts with its stance_sole_scale share (planner.robot_polygon).
+    scale = robot.stance_sole_scale if int(np.sum(contact)) == 1 else np.ones(2, robot.dtype)
+    polygon, mask = support_polygon(centers, yaws, robot.sole_half_extents * scale, contact)
     return predict_fall(pos, vel, polygon, mask, robot.touchdown_height, config.dt, config.n_steps)
 
 
@@ -556,18 +560,22 @@ def evaluate_candidates(com_pos, com_vel, centers, yaws, contact, robot: NumpyRo
     na = _fall(com_pos, com_vel, centers, yaws, contact, robot, config)
     n_pendulum_steps += na.steps
     rows.append((NO_ACTION, None, True, True, na, 0.0))
-    lift_pos, lift_vel = state_at(na.path_pos, na.path_vel, robot.lift_time, config.dt)
+    lift_pos, lift_vel = state_at(na.path_pos, na.path_vel, robot.lift_unload_time, config.dt)
     lift_complete = not (na.falls and na.time <= robot.lift_time)
     for lifted, strategy in ((LEFT, LIFT_LEFT), (RIGHT, LIFT_RIGHT)):
         stays = contact & (np.arange(2) != lifted)
         after = _fall(lift_pos, lift_vel, centers, yaws, stays, robot, config)
         n_pendulum_steps += after.steps
-        rows.append((strategy, None, lift_complete and both_down, lift_complete, after, robot.lift_time))
+        rows.append((strategy, None, lift_complete and both_down, lift_complete, after, robot.lift_unload_time))
 
-    pinv = damped_pinv(robot.foot_jacobian, dtype.type(STEP_DAMPING))
     horizon = config.dt * config.n_steps
+    n_leg = robot.foot_jacobian.shape[1] // 2
     for swing, strategy in ((LEFT, STEP_LEFT), (RIGHT, STEP_RIGHT)):
         stance = 1 - swing
+        # The swing leg alone moves the foot (strategies.swing_leg_jacobian).
+        swing_jac = robot.foot_jacobian.copy()
+        swing_jac[:, (n_leg if swing == LEFT else 0):(2 * n_leg if swing == LEFT else n_leg)] = 0.0
+        pinv = damped_pinv(swing_jac, dtype.type(STEP_DAMPING))
         tipping = _fall(com_pos, com_vel, centers, yaws, np.arange(2) == stance, robot, config)
         n_pendulum_steps += tipping.steps
         side = 1.0 if swing == LEFT else -1.0

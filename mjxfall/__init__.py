@@ -32,7 +32,14 @@ from mjxfall.kernels.planner import (
 from mjxfall.kernels.push import Push, PushPlan, TriggerState, impulse_push_state, plan_push, to_control_trigger
 from mjxfall.kernels.robot_params import RobotParams
 from mjxfall.kernels.scoring import nearest_safe_bisector, score_directions
-from mjxfall.kernels.strategies import Strategy, allowable_step, damped_pinv, step_targets, step_time
+from mjxfall.kernels.strategies import (
+    Strategy,
+    allowable_step,
+    damped_pinv,
+    step_targets,
+    step_time,
+    swing_leg_jacobian,
+)
 from mjxfall.kernels.support import (
     BoundaryPoint,
     capture_point,
@@ -93,6 +100,7 @@ __all__ = [
     "sole_corners",
     "step_targets",
     "step_time",
+    "swing_leg_jacobian",
     "support_polygon",
     "to_control_trigger",
     "vec_to_inertia",

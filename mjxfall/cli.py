@@ -126,10 +126,15 @@ def plan(
     if model is not None:
         from mjxfall.robot import RobotSpecError, load_robot
 
+        from mjxfall.sim.model_check import support_check
+
         try:
             robot = load_robot(None, model).planner_params()
         except RobotSpecError as exc:
             raise UserError(str(exc)) from None
+        support = support_check(robot)
+        if not support.ok:
+            raise UserError(f"--model: {model}: {support.name}: {support.value}; fix: {support.fix}")
     standing = float(robot.height) if robot is not None else float(spec.robot.height)
     if height is not None and height > standing:
         raise UserError(f"--height: a push at {height:g} m is above the robot (standing height {standing:.3f} m)")

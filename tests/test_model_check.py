@@ -84,6 +84,6 @@ def test_a_com_outside_the_soles_is_a_problem():
     params = robot.planner_params()
     far = params.replace(foot_positions=params.foot_positions + 0.5) if hasattr(params, "replace") else None
     assert far is not None
-    check = model_check._support_check_of(far)
+    check = model_check.support_check(far)
     assert not check.ok and "outside the support polygon" in check.value and "[pose]" in check.fix
-    assert model_check._support_check_of(params).ok
+    assert model_check.support_check(params).ok

@@ -26,7 +26,7 @@ env 2, right leg in env 3, 5 cm in ``lift_time``) on the same pass 1.
 
 Cases: a lift each way (hand-built); the planner's two steps (env 3
 STEP_LEFT, env 2 STEP_RIGHT, placement); partial shaping (env 2, variant
-"partial": the step with the upper body shaped, 77 steps of it); the full
+"partial": the step with the upper body shaped, 84 steps of it); the full
 controller (env 0, variant "all": No Action, shaped towards the plan's
 desired direction, 144 deg, from the trigger to the end of the run; this
 fall never gets surely unsafe, so whole-body shaping towards the nearest
@@ -44,20 +44,22 @@ Measured (CPU, float32 MJX vs float64 C, 5 ms Euler, Newton 4 iterations;
 
   case        CoM 0.3 s  sole@t_end  peak h   touchdown  direction  hit t   motors off
   lift_left   0.95 mm    0.24 mm     0.064mm  5 ms       0.27 deg   10 ms   5 ms
-  lift_right  0.11 mm    0.1 um      0.1 um   0          0.17 deg   0       0
-  step_left   0.21 mm    1.37 mm     0.023mm  30 ms      1.98 deg   55 ms   60 ms
-  step_right  2.29 mm    10.9 mm     2.87 mm  0          1.01 deg   -       5 ms
-  partial     0.2 um     0.4 um      0.1 um   0          0.00 deg   0       0
+  lift_right  0.11 mm    0.2 um      0.1 um   0          0.17 deg   0       0
+  step_left   0.20 mm    12.3 mm     0.025mm  30 ms      1.84 deg   140 ms  30 ms
+  step_right  2.13 mm    12.7 mm     0.69 mm  0          1.67 deg   55 ms   5 ms
+  partial     0.2 um     0.4 um      0.2 um   0          0.00 deg   0       0
   whole       1.31 mm    -           -        20 ms      0.78 deg   -       20 ms
 
   Status (fell) and hit objects agree in every case (lift_left, lift_right,
-  step_left and partial hit the same object with the same body; step_right
-  and whole hit nothing). Over 0.5 s the CoM paths differ by 0.06-9.8 mm,
-  over 1 s by 1.5-23 mm; rest times are not compared (lift_left: MJX at rest
-  at 2.795 s, C still moving at the 3 s cap; whole: 2.51 vs 2.08 s).
-  The shaping records agree: partial 77 = 77 steps; whole: shaped on every
-  step of both runs (385 MJX, 349 C: C comes to rest earlier), whole-body
-  shaping started on neither.
+  step_left, step_right and partial hit the same object with the same body;
+  whole hits nothing). The steps' soles at t_end differ mostly in height:
+  step_left's landing sole is 13.6 mm into the floor in MJX, 1.3 mm in C.
+  Over 0.5 s the CoM paths differ by 0.00-21 mm, over 1 s by 2.8-38 mm;
+  rest times are not compared (lift_left: MJX at rest at 2.680 s, C still
+  moving at the 3 s cap; whole: 2.195 vs 2.060 s). The shaping records
+  agree: partial 84 = 84 steps; whole: shaped on every step of both runs
+  (406 MJX, 379 C: C comes to rest earlier), whole-body shaping started on
+  neither. (Measured with the steps timed for the swing leg alone.)
 
 Where the paths part: while the contacts stay the same, C and MJX agree to
 float32 round-off (0.1-0.3 um; the partial case until 0.4 s). They part when
@@ -82,7 +84,9 @@ of partial, lift_right and step_left part by 3.0, 0.44 and 2.1 mm,
 lift_left's sole is 0.99 mm off at t_end, step_right hits the post it
 missed, whole-body shaping starts a step late); with the controller
 reading the previous step's state every case fails (CoM paths 3-19 mm
-apart over 0.3 s).
+apart over 0.3 s). (The step_right details of these two paragraphs were
+measured before steps were timed for the swing leg alone; its step now
+lands later and hits the post in both.)
 
 Note: ``mjx.put_data`` after ``mj_step1`` copies ``efc_force``, which C has
 not solved yet (stale arena memory, at times ~1e267: numpy warns when it is
@@ -162,11 +166,11 @@ CASES = {
                        landing=2 * _UM, swing_max=2 * _UM, touchdown=6 * _MS, direction=0.5 * _DEG,
                        hit_time=6 * _MS, motors_off=6 * _MS),
     "step_left": Case(env=3, variant="placement", hand=False, strategy=Strategy.STEP_LEFT, com=0.5 * _MM,
-                      landing=3.5 * _MM, swing_max=0.06 * _MM, touchdown=75 * _MS, direction=5 * _DEG,
-                      hit_time=140 * _MS, motors_off=150 * _MS),
+                      landing=31 * _MM, swing_max=0.06 * _MM, touchdown=75 * _MS, direction=5 * _DEG,
+                      hit_time=350 * _MS, motors_off=75 * _MS),
     "step_right": Case(env=2, variant="placement", hand=False, strategy=Strategy.STEP_RIGHT, com=6 * _MM,
-                       landing=27 * _MM, swing_max=7 * _MM, touchdown=6 * _MS, direction=2.5 * _DEG,
-                       hit_time=_NA, motors_off=15 * _MS),
+                       landing=32 * _MM, swing_max=1.7 * _MM, touchdown=6 * _MS, direction=4 * _DEG,
+                       hit_time=140 * _MS, motors_off=15 * _MS),
     "partial": Case(env=2, variant="partial", hand=False, strategy=Strategy.STEP_RIGHT, com=2 * _UM,
                     landing=2 * _UM, swing_max=2 * _UM, touchdown=6 * _MS, direction=0.1 * _DEG,
                     hit_time=6 * _MS, motors_off=6 * _MS),

@@ -23,6 +23,7 @@ BATCH = 512
 _trigger = jax.jit(lambda push: to_control_trigger(push, ROBOT, CONFIG))
 _plan = jax.jit(lambda state, objects, steady: plan_fall(state, objects, steady, ROBOT, CONFIG))
 _plan_push_batch = jax.jit(jax.vmap(lambda push, objects: plan_push(push, objects, ROBOT, CONFIG)))
+_plan_with_robot = jax.jit(lambda state, objects, steady, robot: plan_fall(state, objects, steady, robot, CONFIG))
 
 
 def forward_push(force, direction_deg=0.0):
@@ -58,7 +59,7 @@ def mild():
 
 @pytest.fixture(scope="module")
 def hard():
-    """A 350 N forward push: no step catches this fall, but steps turn it by up to about 30 deg."""
+    """A 350 N forward push: no step catches this fall; steps turn it by up to about 11 deg."""
     trig = _trigger(forward_push(350.0))
     assert bool(trig.falls)
     free = host(_plan(trig.state, jnp.zeros((N_OBJECTS, 3)), trig.steady))
@@ -111,13 +112,18 @@ def test_unsteady_fall_considers_steps_before_lifts(mild):
 
 
 def test_only_a_step_safe_gives_that_step(hard):
-    trig, free = hard
+    """One object ahead blocks No Action and both lifts; only a step is safe, and the planner takes it.
+    The legs are twice as fast here, so that a step lands soon enough to turn this fall past the object
+    (with the swing leg alone at the spec's speeds, no step turns it by more than about 11 deg)."""
+    trig, _ = hard
+    fast = ROBOT.replace(leg_velocity_limits=ROBOT.leg_velocity_limits * 2)
+    free = host(_plan_with_robot(trig.state, jnp.zeros((N_OBJECTS, 3)), trig.steady, fast))
     origin = np.asarray(trig.state.com_pos[:2])
     c = free.candidates
     na = deg(c.direction[0])
     # One object ahead blocks NA and both lifts (they all fall within a few degrees of straight ahead).
     objects = objects_at(origin, [(na, 1.1, 0.25)])
-    plan = host(_plan(trig.state, objects, trig.steady))
+    plan = host(_plan_with_robot(trig.state, objects, trig.steady, fast))
     pc = plan.candidates
     assert np.all(pc.score[:3] > 1)
     safe_steps = np.flatnonzero(pc.valid & (pc.score <= 1) & (np.arange(len(pc.score)) >= 3))
@@ -241,6 +247,36 @@ def test_lifting_a_leg_moves_the_pivot_to_the_other_sole():
     assert float(plan.candidates.direction[1]) == pytest.approx(np.pi / 2, abs=1e-3)  # a hinge: the edge normal
 
 
+
+def test_single_support_sole_share_and_lift_unload_time():
+    """With ``stance_sole_scale`` and ``lift_unload_time`` a lift tips about the scaled sole from the NA
+    path's state at the unload time: the pivot on the stance sole's centre line moves inwards to
+    ``centre + width share x half width``, and the closed form of the two pendulum phases is the planner's."""
+    scale, unload = (0.9, 0.25), 0.08
+    robot = ROBOT.replace(stance_sole_scale=jnp.asarray(scale, jnp.float32), lift_unload_time=jnp.float32(unload))
+    trig = _trigger(forward_push(300.0, direction_deg=90.0))
+    state = trig.state
+    na_polygon, na_mask = support_polygon(state.sole_centers, state.sole_yaws, ROBOT.sole_half_extents, state.in_contact)
+    na = predict_fall(state.com_pos, state.com_vel, na_polygon, na_mask, ROBOT.touchdown_height, dt=CONFIG.dt,
+                      n_steps=CONFIG.n_steps)
+    pos, vel = state_at(na.path_pos, na.path_vel, unload, CONFIG.dt)
+    right_only = jnp.array([False, True])
+    half = ROBOT.sole_half_extents * jnp.asarray(scale, jnp.float32)
+    polygon, mask = support_polygon(state.sole_centers, state.sole_yaws, half, right_only)
+    lifted = predict_fall(pos, vel, polygon, mask, ROBOT.touchdown_height, dt=CONFIG.dt, n_steps=CONFIG.n_steps)
+    right_inner = float(ROBOT.foot_positions[RIGHT, 1] + scale[1] * ROBOT.sole_half_extents[RIGHT, 1])
+    assert float(lifted.initial_pivot[1]) == pytest.approx(right_inner, abs=1e-5)
+    plan = host(_plan_with_robot(state, jnp.zeros((N_OBJECTS, 3)), trig.steady, robot))
+    rigid = host(_plan_with_robot(state, jnp.zeros((N_OBJECTS, 3)), trig.steady, ROBOT))
+    assert float(plan.candidates.direction[1]) == pytest.approx(float(lifted.direction), abs=1e-4)
+    assert float(plan.candidates.time[1]) == pytest.approx(unload + float(lifted.time), abs=1e-4)
+    assert float(plan.candidates.switch_time[1]) == pytest.approx(unload, abs=1e-7)
+    # NA stands on both soles: untouched by the single-support share.
+    assert float(plan.candidates.direction[0]) == pytest.approx(float(rigid.candidates.direction[0]), abs=1e-6)
+    assert float(plan.candidates.time[0]) == pytest.approx(float(rigid.candidates.time[0]), abs=1e-6)
+    # The lift now tips sooner and about a line nearer the stance ankle: it lands sooner than the rigid sole's.
+    assert float(plan.candidates.time[1]) < float(rigid.candidates.time[1])
+
 def test_step_targets_respect_reach_side_and_time(random_batch):
     _, _, out = random_batch
     c = out.plan.candidates
@@ -356,13 +392,13 @@ def test_a_fall_still_going_at_the_horizon_is_not_scored_as_caught(hard):
     from mjxfall.kernels.geometry import safe_fall_regions
 
     trig, _ = hard
-    short = make_planner_config(horizon=0.6)  # shorter than the fall (about 0.9 s): steps land, the fall goes on
+    short = make_planner_config(horizon=0.4)  # 0.4 s a phase: the quicker steps land, their fall goes on past it
     objects = objects_at(np.asarray(trig.state.com_pos[:2]), [(0.0, 1.0, 0.3), (60.0, 1.0, 0.3), (-60.0, 1.0, 0.3)])
     plan = host(jax.jit(lambda s, o, st: plan_fall(s, o, st, ROBOT, short))(trig.state, objects, trig.steady))
     c = plan.candidates
     going = c.valid & ~c.falls
     steps = c.strategy >= Strategy.STEP_LEFT
-    assert (going & steps).sum() >= 3 and not c.caught[going].any()  # still falling at 0.6 s, not caught
+    assert (going & steps).sum() >= 3 and not c.caught[going].any()  # still falling at the horizon, not caught
     relative = np.asarray(objects).copy()
     relative[:, :2] -= np.asarray(trig.state.com_pos[:2])
     regions = safe_fall_regions(jnp.asarray(relative), ROBOT.robot_radius, ROBOT.height, short.reach_factor)

@@ -75,12 +75,14 @@ def mjx_rollout(asimo):
 
 
 def _check_params_shapes(p: RobotParams, n_leg: int) -> None:
-    scalars = ["mass", "com_height", "height", "leg_spread", "touchdown_height", "lift_time", "landing_time", "min_foot_gap"]
+    scalars = ["mass", "com_height", "height", "leg_spread", "touchdown_height", "lift_time", "landing_time", "min_foot_gap",
+               "lift_unload_time"]
     for name in scalars:
         assert getattr(p, name).shape == (), name
     assert p.sole_half_extents.shape == (2, 2)
     assert p.foot_positions.shape == (2, 2)
     assert p.foot_yaws.shape == (2,)
+    assert p.stance_sole_scale.shape == (2,)
     assert p.foot_jacobian.shape == (3, 2 * n_leg)
     assert p.leg_velocity_limits.shape == (2 * n_leg,)
     for leaf in jax.tree_util.tree_leaves(p):
@@ -448,7 +450,7 @@ def _sub(pattern, repl):
     "edit, expected",
     [
         (_sub(r'"l_hip_pitch", "l_knee"', '"l_hip_pitchX", "l_knee"'), "legs.left[2]: no joint named 'l_hip_pitchX' in "),
-        (_sub(r"^touchdown_height = .*$", ""), "planner.touchdown_height: missing field"),
+        (_sub(r"^lift_time = .*$", ""), "planner.lift_time: missing field"),
         (_sub(r'^"\*_knee" = 2500.0$', '"*_knee" = "stiff"'), "pd.kp.'*_knee': input should be a valid number"),
         (_sub(r'^trunk = "pelvis"', "trunk = 3"), "trunk: input should be a valid string"),
         (_sub(r'^body = "l_foot"', 'body = "l_fot"'), "feet.left.body: no body named 'l_fot' in "),
@@ -456,7 +458,7 @@ def _sub(pattern, repl):
         (_sub(r', "r_ankle_roll"\]', "]"), "legs.right: 5 joints but legs.left has 6"),
         (_sub(r'"l_hip_pitch", "l_knee"', '"l_hip_pitch", "r_knee"'), "legs.right[3]: joint 'r_knee' is already listed at legs.left[3]"),
         (_sub(r'^"\*_elbow" = 2.5$', ""), "pd.kd: no value for joint 'l_elbow'"),
-        (_sub(r"^leg_spread", "leg_sprad"), "planner.leg_sprad: unknown field (did you mean 'leg_spread'?) (and 1 more)"),
+        (_sub(r"^leg_spread", "leg_sprad"), "planner.leg_sprad: unknown field (did you mean 'leg_spread'?)"),
         (_sub(r"^model = .*$", 'model = "nowhere.xml"'), "model: no such model file"),
         (_sub(r"^model = .*$", 'model = "pkg://no_such_pkg_xyz/a.xml"'), "model: 'pkg://no_such_pkg_xyz/a.xml': no installed package"),
         (_sub(r'^"\*_knee" = 0.60$', '"*_knee" = 3.0'), "nominal: joint 'l_knee': 3.0 is outside its range"),

@@ -46,7 +46,7 @@ def _run_stages(spec_path: pathlib.Path) -> types.SimpleNamespace:
     L.check_planner(s.parsed)
     s.pose = L.nominal_pose(s.parsed, s.m, s.floor, s.trunk, s.soles, s.joints, s.tables)
     s.geoms = L.geom_sets(s.m, s.floor, s.trunk, s.soles)
-    s.figures = L.planner_figures(s.parsed, s.m, s.floor, s.trunk, s.geoms, s.pose)
+    s.figures = L.planner_figures(s.parsed, s.m, s.floor, s.trunk, s.geoms, s.pose, s.soles)
     return s
 
 
@@ -128,8 +128,10 @@ def test_parse_checks_the_shape_not_the_names(tmp_path):
 
 def test_parse_rejects_a_bad_field_in_one_line(tmp_path):
     path = _spec_with(tmp_path, r"^leg_spread", "leg_sprad")
+    assert _raises(L.parse, None, path) == f"{path}: planner.leg_sprad: unknown field (did you mean 'leg_spread'?)"
+    path = _spec_with(tmp_path, r"^lift_time", "lift_tim")
     assert _raises(L.parse, None, path) == (
-        f"{path}: planner.leg_sprad: unknown field (did you mean 'leg_spread'?) (and 1 more)"
+        f"{path}: planner.lift_tim: unknown field (did you mean 'lift_time'?) (and 1 more)"
     )
     path = _spec_with(tmp_path, r'^trunk = "pelvis"', "trunk = 3")
     assert _raises(L.parse, None, path) == f"{path}: trunk: input should be a valid string (got int 3)"
@@ -244,6 +246,58 @@ def test_resolve_soles_rejects_a_sole_geom_that_is_not_a_box(tmp_path):
     trunk = L.resolve_trunk(parsed, parsed.model)
     assert _raises(L.resolve_soles, parsed, parsed.model, trunk) == f"{path}: feet.right.sole_geom: geom 'r_ankle' is not a box"
 
+
+
+def test_footprint_sole_of_a_box_foot_is_its_bottom_face(asimo):
+    """With no sole given, the ASIMO-like foot's collision geoms (an ankle sphere, the sole box) give the
+    box's bottom face: its lowest points are the box's four bottom corners."""
+    m = asimo.m_floor
+    for k, body in enumerate(asimo.soles.foot_bodies):
+        centre, half = L.footprint_sole(m, body)
+        np.testing.assert_allclose(centre, asimo.soles.sole_pos[k], atol=1e-12)
+        np.testing.assert_allclose(half, asimo.soles.half_extents[k], atol=1e-12)
+
+
+def test_a_capsule_foot_gets_a_sole_that_holds_its_ground_contacts(tmp_path):
+    """MuJoCo's humanoid with no sole in its spec: each foot's sole is the rectangle of its two capsules'
+    bottom lines, and every floor contact of the feet (MuJoCo C, the robot 1 mm into the floor at the
+    nominal pose) lies in it."""
+    text = HUMANOID_SPEC.read_text()
+    text = re.sub(r"^sole = .*$", "", text, flags=re.M)
+    path = tmp_path / "humanoid.toml"
+    path.write_text(text)
+    robot = load_robot(None, path)
+    assert np.all(robot.sole_geoms == -1)
+    assert np.all(robot.sole_half_extents > 0.01)
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = robot.nominal_qpos
+    d.qpos[robot.root_qpos_adr + 2] -= 0.001
+    mujoco.mj_forward(m, d)
+    centres, axes = robot.sole_frames(d)
+    seen = 0
+    for c in d.contact[: d.ncon]:
+        for k, foot in enumerate(robot.foot_bodies):
+            if foot in (m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]):
+                local = axes[k].T @ (c.pos - centres[k])
+                assert np.all(np.abs(local[:2]) <= robot.sole_half_extents[k] + 1e-3), (k, local)
+                seen += 1
+    assert seen >= 4  # each capsule touches at both ends of its bottom line
+    # Inside the hand-written footprint of models/mjx_humanoid.toml, which adds the capsules' radii.
+    assert np.all(robot.sole_half_extents <= np.array([0.132, 0.057]) + 1e-9)
+
+
+def test_a_foot_without_collision_geoms_needs_a_sole(tmp_path):
+    xml = ASIMO_XML.read_text().replace('<geom name="l_sole" type="box"', '<geom name="l_sole" type="box" contype="0" conaffinity="0"')
+    xml = xml.replace('<geom name="l_ankle" type="sphere"', '<geom name="l_ankle" type="sphere" contype="0" conaffinity="0"')
+    xml = xml.replace('<pair name="floor_l_sole" geom1="floor" geom2="l_sole"/>', "")
+    (tmp_path / "robot.xml").write_text(xml)
+    text = ASIMO_SPEC.read_text().replace('model = "asimo_like.xml"', f'model = "{(tmp_path / "robot.xml").as_posix()}"')
+    path = _spec_with(tmp_path, r'^sole_geom = "l_sole".*$', "", text)
+    parsed = L.parse(None, path)
+    trunk = L.resolve_trunk(parsed, parsed.model)
+    assert _raises(L.resolve_soles, parsed, parsed.model, trunk) == (
+        f"{path}: feet.left: body 'l_foot' has no collision geom to take a sole from; give sole_geom or sole")
 
 # --------------------------------------------------------------------------
 # contacts
@@ -612,3 +666,58 @@ def test_load_robot_is_the_composition_of_the_stages(which, request):
         np.testing.assert_array_equal(a, b)
     assert r.joint_names == s.joints.names and r.height == s.figures.height
     assert r.mj_model.npair == s.m.npair and r.floor_geom == s.floor.geom
+
+
+
+def test_planner_figures_left_out_come_from_the_robot(tmp_path, asimo):
+    """Without leg_spread, touchdown_height and min_foot_gap the spec's figures are derived: 0.9 x the
+    hip-to-sole leg length at the nominal pose, half the nominal CoM height, the sole width + 1 cm."""
+    text = ASIMO_SPEC.read_text().replace('model = "asimo_like.xml"', f'model = "{ASIMO_XML.as_posix()}"')
+    text = re.sub(r"^(leg_spread|touchdown_height|min_foot_gap) = .*$", "", text, flags=re.M)
+    path = tmp_path / "derived.toml"
+    path.write_text(text)
+    robot = load_robot(None, path)
+    m, d = asimo.m, asimo.pose.data
+    hip = _id(m, _BODY, "l_thigh") if mujoco.mj_name2id(m, _BODY, "l_thigh") >= 0 else None
+    assert hip is not None
+    sole = d.xpos[asimo.soles.foot_bodies[0]] + d.xmat[asimo.soles.foot_bodies[0]].reshape(3, 3) @ asimo.soles.sole_pos[0]
+    assert robot.leg_spread == pytest.approx(0.9 * np.linalg.norm(d.xpos[hip] - sole), abs=1e-9)
+    com_height = d.subtree_com[asimo.trunk.body][2] - asimo.floor.z
+    assert robot.touchdown_height == pytest.approx(0.5 * com_height, abs=1e-9)
+    assert robot.min_foot_gap == pytest.approx(2 * 0.075 + 0.01, abs=1e-12)
+    # Close to the figures the bundled spec states by hand.
+    assert abs(robot.leg_spread - 0.60) < 0.02 and abs(robot.touchdown_height - 0.35) < 0.02
+
+
+def test_robot_derived_step_radii_differ_between_robots_and_are_reachable():
+    """Step radii left out of [planner] come from the robot's stance and leg spread: MuJoCo's humanoid
+    gets others than the ASIMO-like robot, every one wider than its stance, and every step of the
+    grid from the nominal stance is allowable (within the leg spread, feet not crossing)."""
+    import jax.numpy as jnp
+
+    from mjxfall.kernels.robot_params import LEFT, RIGHT
+    from mjxfall.kernels.strategies import allowable_step, step_targets
+    from mjxfall.sweep.config import PlannerSettings
+
+    radii = {}
+    for spec in (ASIMO_SPEC, HUMANOID_SPEC):
+        params = load_robot(None, spec).planner_params()
+        config = PlannerSettings().to_config(1.5, params)
+        r = np.asarray(config.step_radii, np.float64)
+        stance = float(np.linalg.norm(np.subtract(*np.asarray(params.foot_positions, np.float64))))
+        spread = float(params.leg_spread)
+        np.testing.assert_allclose(r, stance + (spread - stance) * (np.arange(3) + 0.5) / 3, atol=1e-4)
+        assert np.all(r > stance) and np.all(r <= spread)
+        feet = params.foot_positions
+        for swing, side in ((LEFT, 1.0), (RIGHT, -1.0)):
+            stance_foot = 1 - swing
+            targets = step_targets(feet[stance_foot], params.foot_yaws[stance_foot], config.step_radii,
+                                   side * config.step_angles)
+            for t in np.asarray(targets):
+                ok = allowable_step(jnp.asarray(t), feet[stance_foot], params.foot_yaws[stance_foot], swing,
+                                    params.leg_spread, 0.0)
+                assert bool(ok), (spec.name, swing, t)
+        radii[spec.name] = r
+    assert np.max(np.abs(radii["asimo_like.toml"] - radii["mjx_humanoid.toml"])) > 0.01
+    # An explicit table wins.
+    assert np.asarray(PlannerSettings(step_radii=(0.3,)).to_config(1.5, params).step_radii).tolist() == pytest.approx([0.3])

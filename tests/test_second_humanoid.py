@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from mjxfall.kernels.planner import default_planner_config
+from mjxfall.kernels.planner import make_planner_config
 from mjxfall.kernels.push import Push
 from mjxfall.kernels.strategies import Strategy
 from mjxfall.robot import load_robot, nominal_data
@@ -53,7 +53,11 @@ def humanoid_validation():
                   height=f32([com_height, com_height]))
     objects = np.zeros((B, 1, 4), np.float32)
     objects[1, 0] = [0.9, 0.0, 0.15, 1.0]
-    val = V.validate(mx, robot, pushes, jnp.asarray(objects), config, default_planner_config(), robot.planner_params(),
+    # Steps ahead of the stance foot only: against this post every candidate scores alike (1.11-1.13), and
+    # a near-tie may pick a step behind the robot, which the swing leg cannot set down while the body
+    # tips forward away from it (the README's planner limitations).
+    planner = make_planner_config(step_angles_deg=(10.0, 40.0, 70.0))
+    val = V.validate(mx, robot, pushes, jnp.asarray(objects), config, planner, robot.planner_params(),
                      controller="placement")
     return robot, jax.tree.map(np.asarray, val)
 

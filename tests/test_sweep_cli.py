@@ -140,19 +140,19 @@ def test_rerun_gives_identical_data(plan_dataset, plan_config, workdir):
 # The resolved config: its sha256 identifies the dataset
 
 #: ``load_sweep(path, tier).sha256`` of the bundled sweeps (the typed config module reproduced the untyped
-#: one's JSON byte for byte; recorded again when the rest test became a displacement test, and for quick.toml
-#: when the full controller became the default; the others name placement): datasets resume
+#: one's JSON byte for byte; recorded again when the rest test became a displacement test, when the full
+#: controller became the default, and when the ASIMO-like spec gained its single-support figures): datasets resume
 #: only while these hold, so they change only on purpose, with the config schema or the model files.
 BUNDLED_SHA256 = {
-    ("sweeps/quick.toml", None): "96c4d3bb8d3c5d7e0b26d7c280bf985fad939dc6706249f67c8e065a197a600e",
-    ("sweeps/quick.toml", 'plan'): "8b24b5d09e737ea34004667f43871622cbfa273e2dfa38b2d6ebb3a313bee2d1",
-    ("sweeps/quick.toml", 'oracle'): "350916b7cbfc8313c1af0859c145059290a9ed5b13302b320c2dbea808b00a2a",
-    ("sweeps/paper_scene.toml", None): "4b92553561e2bb34cc7657928fae6893b5c70a53ee6dc7e5fbaf0c70f1961e11",
-    ("sweeps/paper_scene.toml", 'plan'): "5300d71466768be547d2d1570f1e864b04996fede3f8fbd8f8fa315a381ad44e",
-    ("sweeps/paper_scene.toml", 'oracle'): "60a51315c1dbe0f8f7ae9bfd15a8d0e973cdba034fe2059206fcf1784e37bf7f",
-    ("benchmarks/sweep_10k.toml", None): "62b9c3f04c26c24e46608b442a68f3defd18335bc97daa7ae339e07b06e4e50a",
-    ("benchmarks/sweep_10k.toml", 'plan'): "648599d85979ef7615e1f95da5536b0b88d22be2b83627c658299158651d0951",
-    ("benchmarks/sweep_10k.toml", 'oracle'): "5ec2be2171397143bbc558080c08c59874904c30b5c8f9c05356e4cb4f87cd68",
+    ("sweeps/quick.toml", None): "ed4805f88cd9664fdf5d556bab2d88dbbbebb0f1aa461ec0226a53d2e7ab34ea",
+    ("sweeps/quick.toml", 'plan'): "7abecdf2ccde57382bda2dccdfea01ca5c650793055e5ed2da3468af124d574d",
+    ("sweeps/quick.toml", 'oracle'): "c796634fadcedfaa80e72c14a14be3a4dbd643b7b294addba8f9d80a81543571",
+    ("sweeps/paper_scene.toml", None): "43873769305bcb77caaaa3aa51ac8945e4b1a8d5a4dfa30466f703490729895c",
+    ("sweeps/paper_scene.toml", 'plan'): "87972e0a7357144b8d134698b90f8d714b9b42c724daf984cfb1688b057566ca",
+    ("sweeps/paper_scene.toml", 'oracle'): "1f9045e7b7b26ad4c66c887b61c93dc5a5476fa24a94dd9d5c08577da34fd712",
+    ("benchmarks/sweep_10k.toml", None): "f36befcecebebc16963f311724258c603172db42376ec047c4d39051577e169b",
+    ("benchmarks/sweep_10k.toml", 'plan'): "bff6305557228667c1d14926775d77b4503cc4754cb11cfdda1ddbcaf5c57cce",
+    ("benchmarks/sweep_10k.toml", 'oracle'): "9fe0c5aa4ea50477a15d8a795cb6627cc5cefeda985620a8692201bd68374780",
 }
 
 
@@ -346,6 +346,31 @@ def test_stuck_shard_ends_the_sweep_keeping_finished_shards(workdir, capsys):
     assert "1 already done" in " ".join(text.split())
     assert len(store.read_dataset(out)) == 48
 
+
+def test_a_pose_with_the_com_outside_the_soles_is_refused_by_sweep_and_plan(tmp_path, capsys):
+    """Soles declared 0.4 m ahead of the feet put the nominal CoM outside them: a sweep (any tier) and
+    mjxfall plan --model refuse the model in one line with the fix, exit 2, nothing written."""
+    models = ROOT / "models"
+    spec = (models / "asimo_like.toml").read_text().replace('model = "asimo_like.xml"', f'model = "{models / "asimo_like.xml"}"')
+    for side in ("l", "r"):
+        line = f'sole_geom = "{side}_sole"       # a box: its x-y half sizes are the sole rectangle' if side == "l" else \
+            f'sole_geom = "{side}_sole"'
+        assert line in spec, line
+        spec = spec.replace(line, "sole = { center = [0.4, 0.0, -0.1], half_extents = [0.05, 0.05] }", 1)
+    (tmp_path / "ahead.toml").write_text(spec)
+    cfg = _write(tmp_path, "ahead_sweep.toml", PLAN_TOML.replace("[grid]", f'[grid]\nmodels = ["{tmp_path / "ahead.toml"}"]'))
+    out = tmp_path / "out"
+    rc, _, err = _run(["sweep", cfg, "--out", out], capsys)
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"error: {cfg}: grid.models[0]: model 'asimo_like': CoM over the soles")
+    assert "outside the support polygon" in lines[0] and "; fix: " in lines[0]
+    assert not out.exists()
+    picture = tmp_path / "plan.png"
+    rc, _, err = _run(["plan", "--model", tmp_path / "ahead.toml", "--out", picture], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert "--model" in err and "outside the support polygon" in err and not picture.exists()
 
 def test_stall_timeout_must_be_a_number_of_seconds(plan_config, tmp_path, capsys):
     rc, _, err = _run(["sweep", plan_config, "--out", tmp_path / "o", "--stall-timeout", "-1"], capsys)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mjxfall.kernels.robot_params import LEFT, RIGHT
-from mjxfall.kernels.strategies import allowable_step, damped_pinv, step_targets, step_time
+from mjxfall.kernels.strategies import allowable_step, damped_pinv, step_targets, step_time, swing_leg_jacobian
 from mjxfall.kernels.support import support_polygon
 from mjxfall.kernels.triggers import collinearity_residual, control_trigger, fall_trigger, first_control_trigger
 from mjxfall.robot import asimo_like_params
@@ -89,6 +89,27 @@ def test_damped_pinv_and_step_time_match_numpy():
     t0 = float(step_time(jnp.zeros(2), ROBOT.foot_jacobian, ROBOT.leg_velocity_limits, ROBOT.lift_time, ROBOT.landing_time))
     assert t0 == pytest.approx(float(ROBOT.lift_time + ROBOT.landing_time), abs=1e-6)
 
+
+
+def test_step_time_of_the_swing_leg_alone():
+    """A step timed for the swing leg alone: the joint motion is that leg's own block of J_RL solved
+    alone (the stance leg's joints do not move), and it takes longer than the both-leg J_RL# time."""
+    J = np.asarray(ROBOT.foot_jacobian, np.float64)
+    n = J.shape[1] // 2
+    vmax = np.asarray(ROBOT.leg_velocity_limits, np.float64)
+    for swing, cols in ((LEFT, slice(0, n)), (RIGHT, slice(n, 2 * n))):
+        masked = np.asarray(swing_leg_jacobian(ROBOT.foot_jacobian, swing), np.float64)
+        np.testing.assert_array_equal(masked[:, cols], J[:, cols])
+        assert not np.any(np.delete(masked, np.arange(2 * n)[cols], axis=1))
+        for dp in RNG.uniform(-0.4, 0.4, size=(6, 2)):
+            dtheta = np.linalg.pinv(J[:, cols]) @ np.array([dp[0], dp[1], 0.0])
+            expected = float(ROBOT.lift_time + ROBOT.landing_time) + 15.0 / 8.0 * np.max(np.abs(dtheta) / vmax[cols])
+            got = float(step_time(jnp.asarray(dp, jnp.float32), jnp.asarray(masked, jnp.float32),
+                                  ROBOT.leg_velocity_limits, ROBOT.lift_time, ROBOT.landing_time, damping=1e-4))
+            both = float(step_time(jnp.asarray(dp, jnp.float32), ROBOT.foot_jacobian, ROBOT.leg_velocity_limits,
+                                   ROBOT.lift_time, ROBOT.landing_time, damping=1e-4))
+            assert got == pytest.approx(expected, rel=1e-3)
+            assert got > both
 
 def test_allowable_step_reach_and_side():
     stance_left = ROBOT.foot_positions[LEFT]

@@ -22,7 +22,7 @@ from mjxfall.kernels.geometry import SafeRegions, safe_fall_regions
 from mjxfall.kernels.pendulum import predict_fall
 from mjxfall.kernels.robot_params import LEFT, RIGHT, RobotParams
 from mjxfall.kernels.scoring import nearest_safe_bisector, score_directions
-from mjxfall.kernels.strategies import Strategy, allowable_step, step_targets, step_time
+from mjxfall.kernels.strategies import Strategy, allowable_step, step_targets, step_time, swing_leg_jacobian
 from mjxfall.kernels.support import support_polygon
 
 
@@ -147,7 +147,7 @@ class Candidates:
       falls: (C,) bool: the pendulum reaches touchdown height.
       caught: (C,) bool: the pendulum recovers (its capture point comes
         inside the polygon after the lift or step): the fall is caught.
-      switch_time: (C,) when the polygon changes (lift or landing), s; 0 for NA.
+      switch_time: (C,) when the polygon changes, s: a lift's unload time, a step's landing; 0 for NA.
       score: (C,) fall score; +inf where invalid.
     """
 
@@ -215,8 +215,25 @@ def state_at(path_pos, path_vel, time, dt):
     return pos, vel
 
 
+def robot_polygon(centers, yaws, contact, robot: RobotParams):
+    """The support polygon the pendulum tips about: the hull of the soles in contact.
+
+    A sole that alone supports the robot counts with its ``stance_sole_scale``
+    share of length and width (about its centre): on one foot a robot held
+    by joint PD rolls about its ankle before its centre of pressure reaches
+    the sole's edge (``RobotParams``). Two soles count whole.
+
+    Returns:
+      (vertices (8, 2), mask (8,)) as ``support_polygon``.
+    """
+    contact = jnp.asarray(contact, bool)
+    single = jnp.sum(contact.astype(jnp.int32)) == 1
+    scale = jnp.where(single, robot.stance_sole_scale, jnp.ones_like(robot.stance_sole_scale))
+    return support_polygon(centers, yaws, robot.sole_half_extents * scale, contact)
+
+
 def _fall(pos, vel, centers, yaws, contact, robot: RobotParams, config: PlannerConfig):
-    polygon, mask = support_polygon(centers, yaws, robot.sole_half_extents, contact)
+    polygon, mask = robot_polygon(centers, yaws, contact, robot)
     return predict_fall(pos, vel, polygon, mask, robot.touchdown_height, dt=config.dt, n_steps=config.n_steps)
 
 
@@ -250,7 +267,7 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
     swings = jnp.array([LEFT, RIGHT])
 
     def polygon(soles, touching):
-        return support_polygon(soles, yaws, robot.sole_half_extents, touching)
+        return robot_polygon(soles, yaws, touching, robot)
 
     def fall(pos, vel, poly, mask):
         return predict_fall(pos, vel, poly, mask, robot.touchdown_height, dt=config.dt, n_steps=config.n_steps)
@@ -262,8 +279,8 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
     na = jax.tree.map(lambda x: x[0], first)
     tipping = jax.tree.map(lambda x: x[1:], first)  # (2,) swing foot [LEFT, RIGHT]
 
-    # Lifts start on the NA path, which tips on the same polygon until the foot is up.
-    lift_pos, lift_vel = state_at(na.path_pos, na.path_vel, robot.lift_time, config.dt)
+    # Lifts start on the NA path, which tips on the same polygon until the lifted foot unloads.
+    lift_pos, lift_vel = state_at(na.path_pos, na.path_vel, robot.lift_unload_time, config.dt)
     lift_complete = ~(na.falls & (na.time <= robot.lift_time))
     lift_poly, lift_mask = jax.vmap(lambda lifted: polygon(centers, contact & (feet != lifted)))(swings)
 
@@ -278,7 +295,8 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
             # d(p_R - p_L): the right foot moving adds, the left foot moving subtracts.
             displacement = side * -(target - centers[swing])
             duration = step_time(
-                displacement, robot.foot_jacobian, robot.leg_velocity_limits, robot.lift_time, robot.landing_time
+                displacement, swing_leg_jacobian(robot.foot_jacobian, swing), robot.leg_velocity_limits,
+                robot.lift_time, robot.landing_time,
             )
             complete = ~(tip_falls & (tip_time <= duration)) & (duration < config.dt * config.n_steps)
             allowed = allowable_step(target, centers[stance], yaws[stance], swing, robot.leg_spread, robot.min_foot_gap)
@@ -313,7 +331,7 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
     falls = jnp.concatenate([na.falls[None], second.falls])
     caught = jnp.concatenate([na.recovered[None], second.recovered])
     switch = jnp.concatenate(
-        [jnp.zeros(1, dtype), jnp.full(2, robot.lift_time, dtype), durations.reshape(n_step).astype(dtype)]
+        [jnp.zeros(1, dtype), jnp.full(2, robot.lift_unload_time, dtype), durations.reshape(n_step).astype(dtype)]
     )
     time = jnp.concatenate([na.time[None], switch[1:] + second.time])
     complete = jnp.concatenate([jnp.ones(1, bool), jnp.full(2, lift_complete), step_complete.reshape(n_step)])
@@ -427,12 +445,12 @@ def candidate_path(state: RobotState, strategy, target, switch_time, robot: Robo
     second = jnp.where(strategy == Strategy.NO_ACTION, contact, second)
     swing = jnp.where(step_left, LEFT, RIGHT)
     landed = jnp.where(step_left | step_right, centers.at[swing].set(target), centers)
-    first_polygon, first_mask = support_polygon(centers, yaws, robot.sole_half_extents, first)
+    first_polygon, first_mask = robot_polygon(centers, yaws, first, robot)
     phase1 = predict_fall(
         state.com_pos, state.com_vel, first_polygon, first_mask, robot.touchdown_height,
         dt=config.dt, n_steps=config.n_steps, max_time=switch_time,
     )
-    second_polygon, second_mask = support_polygon(landed, yaws, robot.sole_half_extents, second)
+    second_polygon, second_mask = robot_polygon(landed, yaws, second, robot)
     phase2 = predict_fall(
         phase1.final_pos, phase1.final_vel, second_polygon, second_mask, robot.touchdown_height,
         dt=config.dt, n_steps=config.n_steps,

@@ -40,6 +40,14 @@ class RobotParams:
       landing_time: time to set a swing foot down, s.
       min_foot_gap: smallest lateral gap between sole centres that keeps the
         feet from crossing or colliding, m.
+      stance_sole_scale: (2,) shares of a sole's length and width that the
+        pendulum tips about while that sole alone supports the robot. A
+        robot held by joint PD is not rigid: on one foot its stance ankle
+        and hip give, and it rolls about the ankle before the centre of
+        pressure reaches the sole's side edge. 1, 1 is the rigid sole.
+      lift_unload_time: when a lifted foot stops bearing weight, s after the
+        lift starts (its support polygon changes then); at most
+        ``lift_time``.
     """
 
     mass: jax.Array
@@ -55,6 +63,8 @@ class RobotParams:
     lift_time: jax.Array
     landing_time: jax.Array
     min_foot_gap: jax.Array
+    stance_sole_scale: jax.Array
+    lift_unload_time: jax.Array
 
     @property
     def robot_radius(self) -> jax.Array:

@@ -76,6 +76,43 @@ def step_targets(stance_center, stance_yaw, radii, angles):
 QUINTIC_PEAK_FACTOR = 15.0 / 8.0
 
 
+def step_radii_for(stance_width, leg_spread, count: int = 3) -> tuple[float, ...]:
+    """Step distances for a robot: the midpoints of ``count`` equal bins between its stance width and leg spread, m.
+
+    Every radius is wider than the stance, so a step moves the swing foot
+    outwards, and within the leg spread, so it is reachable
+    (``allowable_step``). The ASIMO-like robot (0.18 m stance, 0.60 m
+    spread) gets 0.25, 0.39 and 0.53 m.
+
+    Args:
+      stance_width: distance between the nominal sole centres, m.
+      leg_spread: the largest distance between sole centres, m (> stance_width).
+      count: how many radii.
+    """
+    w, spread = float(stance_width), float(leg_spread)
+    if not spread > w:
+        raise ValueError(f"leg spread {spread:.3f} m is not wider than the stance ({w:.3f} m)")
+    return tuple(round(w + (spread - w) * (k + 0.5) / count, 4) for k in range(count))
+
+
+def swing_leg_jacobian(foot_jacobian, swing):
+    """J_RL (3, 2n) with the stance leg's columns zeroed: the swing leg alone moves the foot.
+
+    The executor moves only the swing leg (``mjxfall.sim.execution``, stance
+    weight 0), so each of its joints turns about twice as far as under the
+    minimum-norm J_RL# over both legs; timing a step from the full J_RL
+    would give it half the time its joints need and the foot would land late.
+
+    Args:
+      foot_jacobian: (3, 2n) J_RL, columns left leg then right leg.
+      swing: ``LEFT`` (0) or ``RIGHT`` (1), the moving foot.
+    """
+    n = foot_jacobian.shape[1] // 2
+    left = jnp.arange(2 * n) < n
+    moving = jnp.where(swing == 0, left, ~left)
+    return jnp.where(moving[None, :], foot_jacobian, 0.0)
+
+
 def step_time(displacement, foot_jacobian, velocity_limits, lift_time, landing_time, damping=1e-2):
     """Time to move the swing foot by ``displacement``, lift and landing included.
 
@@ -125,4 +162,5 @@ def allowable_step(target, stance_center, stance_yaw, swing, leg_spread, min_foo
     return reachable & (side * lateral >= min_foot_gap)
 
 
-__all__ = ["LEFT", "QUINTIC_PEAK_FACTOR", "RIGHT", "Strategy", "allowable_step", "damped_pinv", "step_targets", "step_time"]
+__all__ = ["LEFT", "QUINTIC_PEAK_FACTOR", "RIGHT", "Strategy", "allowable_step", "damped_pinv", "step_radii_for", "step_targets",
+           "step_time", "swing_leg_jacobian"]

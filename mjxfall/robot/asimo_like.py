@@ -66,4 +66,6 @@ def asimo_like_params() -> RobotParams:
         lift_time=f32(0.15),
         landing_time=f32(0.15),
         min_foot_gap=f32(0.16),
+        stance_sole_scale=f32([1.0, 1.0]),
+        lift_unload_time=f32(0.15),
     )

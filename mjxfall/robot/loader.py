@@ -202,6 +202,8 @@ class PlannerFigures:
     lift_time: float
     landing_time: float
     min_foot_gap: float
+    stance_sole_scale: tuple[float, float] = (1.0, 1.0)
+    lift_unload_time: Optional[float] = None
 
 
 # --------------------------------------------------------------------------
@@ -442,21 +444,96 @@ def resolve_trunk(parsed: Parsed, m: mujoco.MjModel) -> Trunk:
     return Trunk(body=trunk, root_joint=jadr, subtree=tuple(_subtree_bodies(m, trunk)))
 
 
+#: Points this close above a foot's lowest point (m) belong to its footprint.
+FOOTPRINT_TOL = 0.002
+#: Rim samples of a cylinder's end caps.
+_RIM_SAMPLES = 16
+
+
+def _geom_rotation(m: mujoco.MjModel, g: int) -> np.ndarray:
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, m.geom_quat[g])
+    return rot.reshape(3, 3)
+
+
+def _geom_low_points(m: mujoco.MjModel, g: int) -> Optional[np.ndarray]:
+    """Candidate lowest points (k, 3) of a geom in its body frame, towards the body's -z; None for a plane.
+
+    The points of the geom's surface that can be lowest when the body stands
+    level: a sphere's and an ellipsoid's support point, a capsule's two end
+    spheres' support points (its bottom line when it lies flat), a box's
+    corners, the rims of a cylinder's end caps, a mesh's vertices.
+    """
+    kind, size, pos, rot = m.geom_type[g], m.geom_size[g], m.geom_pos[g], _geom_rotation(m, g)
+    down = np.array([0.0, 0.0, -1.0])
+    local_down = rot.T @ down
+    if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+        local = size[0] * local_down[None]
+    elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        ends = np.array([[0.0, 0.0, -size[1]], [0.0, 0.0, size[1]]])
+        local = ends + size[0] * local_down[None]
+    elif kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+        scaled = size * local_down
+        local = (size * scaled / max(np.linalg.norm(scaled), 1e-12))[None]
+    elif kind == mujoco.mjtGeom.mjGEOM_BOX:
+        local = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * size
+    elif kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        a = np.linspace(0.0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)
+        rim = np.stack([size[0] * np.cos(a), size[0] * np.sin(a)], axis=1)
+        local = np.concatenate([np.column_stack([rim, np.full(len(a), z)]) for z in (-size[1], size[1])])
+    elif kind == mujoco.mjtGeom.mjGEOM_MESH:
+        mesh = m.geom_dataid[g]
+        start, count = m.mesh_vertadr[mesh], m.mesh_vertnum[mesh]
+        local = np.asarray(m.mesh_vert[start:start + count], np.float64)
+    else:  # planes and height fields have no footprint
+        return None
+    return pos[None] + local @ rot.T
+
+
+def _collision_geoms(m: mujoco.MjModel, body: int) -> list[int]:
+    """Geoms of ``body`` that take part in collisions (contype/conaffinity, or named in a ``<pair>``)."""
+    paired = set(m.pair_geom1.tolist()) | set(m.pair_geom2.tolist())
+    return [g for g in range(m.ngeom) if m.geom_bodyid[g] == body
+            and (m.geom_contype[g] or m.geom_conaffinity[g] or g in paired)]
+
+
+def footprint_sole(m: mujoco.MjModel, body: int) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """The sole rectangle of a foot from its collision geoms: ``(centre (3,), half extents (2,))``, body frame.
+
+    The footprint is the set of the geoms' lowest points (within
+    ``FOOTPRINT_TOL`` of the lowest one, towards the body's -z); the sole is
+    the rectangle in the body's x-y axes that bounds the footprint's convex
+    hull, on the plane of the lowest point. None when the foot has no
+    collision geom with a footprint.
+    """
+    points = [p for g in _collision_geoms(m, body) if (p := _geom_low_points(m, g)) is not None]
+    if not points:
+        return None
+    pts = np.concatenate(points)
+    low = pts[:, 2].min()
+    foot = pts[pts[:, 2] <= low + FOOTPRINT_TOL]
+    lo, hi = foot[:, :2].min(axis=0), foot[:, :2].max(axis=0)
+    return np.array([*(0.5 * (lo + hi)), low]), 0.5 * (hi - lo)
+
+
 def resolve_soles(parsed: Parsed, m: mujoco.MjModel, trunk: Trunk) -> Soles:
     """The spec's ``feet``: foot bodies of the trunk's subtree and their sole rectangles.
 
     A ``sole_geom`` (a box of the foot body) gives its bottom face: centre
     at the box's -z face, the box's axes, its x-y half sizes. A ``sole``
     table gives the rectangle directly (``yaw`` about the foot body's z).
+    With neither, the foot's collision geoms give it (``footprint_sole``:
+    the rectangle bounding their lowest points, for capsule, sphere, mesh
+    or any other feet).
 
     Returns:
       The :class:`Soles`, [left, right].
 
     Raises:
       RobotSpecError: a missing body or geom, a foot outside the trunk, both
-        feet on one body, not exactly one of ``sole_geom`` and ``sole``, a
-        sole geom that is not a box of the foot body, non-positive half
-        extents.
+        feet on one body, both ``sole_geom`` and ``sole``, a sole geom that
+        is not a box of the foot body, non-positive half extents, a foot
+        whose collision geoms give no footprint with an area.
     """
     spec, ctx = parsed.spec, parsed.ctx
     feet_specs = [("left", spec.feet.left), ("right", spec.feet.right)]
@@ -471,8 +548,22 @@ def resolve_soles(parsed: Parsed, m: mujoco.MjModel, trunk: Trunk) -> Soles:
 
     sole_geoms, sole_pos, sole_rot, sole_half = [], [], [], []
     for (side, foot), b in zip(feet_specs, foot_bodies):
-        if (foot.sole_geom is None) == (foot.sole is None):
-            raise ctx.error(f"feet.{side}", "give exactly one of sole_geom and sole")
+        if foot.sole_geom is not None and foot.sole is not None:
+            raise ctx.error(f"feet.{side}", "give at most one of sole_geom and sole")
+        if foot.sole_geom is None and foot.sole is None:
+            found = footprint_sole(m, b)
+            if found is None:
+                raise ctx.error(f"feet.{side}", f"body {foot.body!r} has no collision geom to take a sole from; "
+                                                "give sole_geom or sole")
+            centre, half = found
+            if min(half) < 0.005:
+                raise ctx.error(f"feet.{side}", f"the lowest points of body {foot.body!r} span "
+                                                f"{2 * half[0]:.3f} x {2 * half[1]:.3f} m, no sole area; give sole_geom or sole")
+            sole_geoms.append(-1)
+            sole_pos.append(centre)
+            sole_rot.append(np.eye(3))
+            sole_half.append(list(half))
+            continue
         if foot.sole_geom is not None:
             g = _geom_id(ctx, m, foot.sole_geom, f"feet.{side}.sole_geom")
             if m.geom_bodyid[g] != b:
@@ -761,10 +852,18 @@ def check_planner(parsed: Parsed) -> None:
     """
     pl, ctx = parsed.spec.planner, parsed.ctx
     for field in ("leg_spread", "touchdown_height", "lift_time", "landing_time", "min_foot_gap"):
-        if getattr(pl, field) <= 0:
+        if getattr(pl, field) is not None and getattr(pl, field) <= 0:
             raise ctx.error(f"planner.{field}", f"{getattr(pl, field)} is not positive")
     if pl.height is not None and pl.height <= 0:
         raise ctx.error("planner.height", f"{pl.height} is not positive")
+    if pl.stance_sole_scale is not None:
+        if len(pl.stance_sole_scale) != 2:
+            raise ctx.error("planner.stance_sole_scale", f"needs 2 values [length, width] (got {len(pl.stance_sole_scale)})")
+        for i, v in enumerate(pl.stance_sole_scale):
+            if not 0 < v <= 1:
+                raise ctx.error(f"planner.stance_sole_scale[{i}]", f"{v} is not in (0, 1]")
+    if pl.lift_unload_time is not None and not 0 <= pl.lift_unload_time <= pl.lift_time:
+        raise ctx.error("planner.lift_unload_time", f"{pl.lift_unload_time} s is not in [0, lift_time = {pl.lift_time}]")
 
 
 def nominal_pose(
@@ -835,12 +934,42 @@ def geom_sets(m: mujoco.MjModel, floor: Floor, trunk: Trunk, soles: Soles) -> Ge
     return GeomSets(robot=robot, foot=foot, floor_contact=floor_contact)
 
 
+#: Robot-derived defaults of the spec's [planner] figures (README, "The robot model").
+LEG_SPREAD_PER_LEG_LENGTH = 0.9
+TOUCHDOWN_PER_COM_HEIGHT = 0.5
+FOOT_GAP_CLEARANCE = 0.01  # m beyond the wider sole's width
+
+
+def _sole_centres(data: mujoco.MjData, soles: Soles) -> np.ndarray:
+    """(2, 3) world sole centres at the pose of ``data``."""
+    return np.stack([data.xpos[b] + data.xmat[b].reshape(3, 3) @ soles.sole_pos[k]
+                     for k, b in enumerate(soles.foot_bodies)])
+
+
+def leg_length(m: mujoco.MjModel, data: mujoco.MjData, soles: Soles) -> float:
+    """The longer leg's length at the pose of ``data``, m: from the origin of the leg's first own
+    body (the highest body above the foot that the other foot does not hang from: the thigh, at
+    the hip) to its sole centre."""
+    centres = _sole_centres(data, soles)
+    chains = [_ancestors(m, int(b)) for b in soles.foot_bodies]
+    lengths = []
+    for k in range(2):
+        own = [b for b in chains[k] if b not in chains[1 - k]]
+        hip = own[-1] if own else int(soles.foot_bodies[k])
+        lengths.append(float(np.linalg.norm(data.xpos[hip] - centres[k])))
+    return max(lengths)
+
+
 def planner_figures(
-    parsed: Parsed, m: mujoco.MjModel, floor: Floor, trunk: Trunk, geoms: GeomSets, pose: NominalPose
+    parsed: Parsed, m: mujoco.MjModel, floor: Floor, trunk: Trunk, geoms: GeomSets, pose: NominalPose,
+    soles: Optional[Soles] = None,
 ) -> PlannerFigures:
     """The spec's ``[planner]`` figures (checked by :func:`check_planner`), with
     ``height`` measured if not given: the top of the highest robot geom's
-    bounding box above the floor at the nominal pose.
+    bounding box above the floor at the nominal pose; and, where the spec
+    leaves them out, ``leg_spread`` = 0.9 x the leg length (:func:`leg_length`,
+    at the nominal pose), ``touchdown_height`` = half the nominal CoM height,
+    ``min_foot_gap`` = the wider sole's width + 1 cm (these need ``soles``).
 
     Returns:
       The :class:`PlannerFigures`.
@@ -859,15 +988,35 @@ def planner_figures(
             c, h = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
             tops.append(data.geom_xpos[g][2] + (rot @ c)[2] + np.abs(rot[2]) @ h)
         height = float(max(tops)) - floor.z
-    if pl.touchdown_height >= data.subtree_com[trunk.body][2] - floor.z:
+    com_height = float(data.subtree_com[trunk.body][2] - floor.z)
+    derived = {}
+    for field in ("leg_spread", "min_foot_gap"):
+        if getattr(pl, field) is None and soles is None:
+            raise ctx.error(f"planner.{field}", "not given, and no soles to derive it from")
+    if pl.leg_spread is None:
+        derived["leg_spread"] = LEG_SPREAD_PER_LEG_LENGTH * leg_length(m, data, soles)
+    if pl.min_foot_gap is None:
+        derived["min_foot_gap"] = 2.0 * float(np.max(soles.half_extents[:, 1])) + FOOT_GAP_CLEARANCE
+    touchdown = TOUCHDOWN_PER_COM_HEIGHT * com_height if pl.touchdown_height is None else float(pl.touchdown_height)
+    if touchdown >= com_height:
         raise ctx.error("planner.touchdown_height", f"{pl.touchdown_height} m is not below the nominal CoM height")
+    leg_spread = derived.get("leg_spread", pl.leg_spread)
+    min_gap = derived.get("min_foot_gap", pl.min_foot_gap)
+    stance = 0.0
+    if soles is not None:
+        centres = _sole_centres(data, soles)
+        stance = float(np.linalg.norm(centres[0, :2] - centres[1, :2]))
+    if leg_spread <= stance:
+        raise ctx.error("planner.leg_spread", f"{leg_spread:.3f} m is not wider than the nominal stance ({stance:.3f} m)")
     return PlannerFigures(
-        leg_spread=float(pl.leg_spread),
-        touchdown_height=float(pl.touchdown_height),
+        leg_spread=float(leg_spread),
+        touchdown_height=float(touchdown),
         height=height,
         lift_time=float(pl.lift_time),
         landing_time=float(pl.landing_time),
-        min_foot_gap=float(pl.min_foot_gap),
+        min_foot_gap=float(min_gap),
+        stance_sole_scale=(1.0, 1.0) if pl.stance_sole_scale is None else tuple(float(v) for v in pl.stance_sole_scale),
+        lift_unload_time=None if pl.lift_unload_time is None else float(pl.lift_unload_time),
     )
 
 
@@ -902,7 +1051,7 @@ def load_robot(model_path: Optional[PathLike], spec_path: PathLike) -> RobotMode
     check_planner(parsed)
     pose = nominal_pose(parsed, m, floor, trunk, soles, joints, tables)
     geoms = geom_sets(m, floor, trunk, soles)
-    figures = planner_figures(parsed, m, floor, trunk, geoms, pose)
+    figures = planner_figures(parsed, m, floor, trunk, geoms, pose, soles)
     return RobotModel(
         name=parsed.spec.name,
         spec_path=parsed.spec_path,
@@ -943,4 +1092,6 @@ def load_robot(model_path: Optional[PathLike], spec_path: PathLike) -> RobotMode
         lift_time=figures.lift_time,
         landing_time=figures.landing_time,
         min_foot_gap=figures.min_foot_gap,
+        stance_sole_scale=figures.stance_sole_scale,
+        lift_unload_time=figures.lift_unload_time,
     )

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
+from typing import Optional
 
 import jax.numpy as jnp
 import mujoco
@@ -60,6 +61,9 @@ class RobotModel:
       robot_geoms: all geoms of the trunk's subtree.
       leg_spread, touchdown_height, height, lift_time, landing_time,
         min_foot_gap: planner figures (m, s).
+      stance_sole_scale: (length, width) shares of a sole the planner's
+        pendulum tips about in single support (``RobotParams``).
+      lift_unload_time: s, when a lifted foot stops bearing weight.
     """
 
     name: str
@@ -101,6 +105,8 @@ class RobotModel:
     lift_time: float
     landing_time: float
     min_foot_gap: float
+    stance_sole_scale: tuple[float, float] = (1.0, 1.0)
+    lift_unload_time: Optional[float] = None
 
     # ---- sizes and views
     @property
@@ -172,6 +178,8 @@ class RobotModel:
             lift_time=f32(self.lift_time),
             landing_time=f32(self.landing_time),
             min_foot_gap=f32(self.min_foot_gap),
+            stance_sole_scale=f32(self.stance_sole_scale),
+            lift_unload_time=f32(self.lift_time if self.lift_unload_time is None else self.lift_unload_time),
         )
 
 

@@ -23,7 +23,10 @@ Spec schema (TOML; units m, s, rad, rad/s, N m)::
                                  # bottom face (x-y half sizes), or instead:
     # sole = { center = [x, y, z], half_extents = [hx, hy], yaw = 0.0 }
     #                            # a rectangle in the foot body frame, z = the
-    #                            # sole plane (the lowest point of the foot)
+    #                            # sole plane (the lowest point of the foot);
+    #                            # with neither, the rectangle (foot body axes)
+    #                            # bounding the lowest points of the foot body's
+    #                            # collision geoms: capsules, spheres, meshes...
 
     [legs]                       # per leg, hip to ankle; the planner's order is
     left = [...]                 # hip yaw, hip roll, hip pitch, knee, ankle
@@ -37,12 +40,23 @@ Spec schema (TOML; units m, s, rad, rad/s, N m)::
                                  # the actuator's ctrlrange x gear / forcerange
 
     [planner]
-    leg_spread = 0.6             # m, maximum distance between sole centres
-    touchdown_height = 0.35      # m, CoM height counted as landed
+    leg_spread = 0.6             # m, maximum distance between sole centres;
+                                 # optional, default 0.9 x the leg length (hip
+                                 # body origin to sole centre at the nominal pose)
+    touchdown_height = 0.35      # m, CoM height counted as landed; optional,
+                                 # default half the nominal CoM height
     lift_time = 0.15             # s
     landing_time = 0.15          # s
-    min_foot_gap = 0.16          # m
+    min_foot_gap = 0.16          # m, optional, default the wider sole's width + 1 cm
     height = 1.3                 # m, optional: default measured from the model
+    stance_sole_scale = [0.9, 0.1]   # optional, default [1, 1]: shares of a sole's
+                                 # length and width the pendulum tips about while
+                                 # that sole alone carries the robot (a robot on
+                                 # PD joints rolls about its ankle before the
+                                 # pressure reaches the sole's edge; measured with
+                                 # scripts/calibrate_single_support.py)
+    lift_unload_time = 0.10      # s, optional, default lift_time: when a lifted
+                                 # foot stops bearing weight (<= lift_time)
 
     [contacts]                   # optional table
     floor = "floor"              # floor plane geom; left out: a plane named
@@ -172,12 +186,14 @@ class _Limits(_Strict):
 
 
 class _Planner(_Strict):
-    leg_spread: float
-    touchdown_height: float
+    leg_spread: Optional[float] = None
+    touchdown_height: Optional[float] = None
     lift_time: float
     landing_time: float
-    min_foot_gap: float
+    min_foot_gap: Optional[float] = None
     height: Optional[float] = None
+    stance_sole_scale: Optional[list[float]] = None
+    lift_unload_time: Optional[float] = None
 
 
 class _Contacts(_Strict):

@@ -138,10 +138,10 @@ def _fmt_m(x: float) -> str:
 
 
 def _support_check(robot) -> Check:
-    return _support_check_of(robot.planner_params())
+    return support_check(robot.planner_params())
 
 
-def _support_check_of(p) -> Check:
+def support_check(p) -> Check:
     """The CoM (the origin of ``p.foot_positions``) against the support polygon of both soles."""
     import jax.numpy as jnp
 

@@ -203,10 +203,12 @@ class PlannerSettings(_Strict):
     """The ``[planner]`` table: candidate grid, score weight, triggers, time grid.
 
     Units at this boundary are degrees, metres and seconds; the defaults are
-    ``mjxfall.kernels.planner.PLANNER_DEFAULTS``.
+    ``mjxfall.kernels.planner.PLANNER_DEFAULTS``, except ``step_radii``: left
+    out, they come from the robot (``kernels.strategies.step_radii_for``: the
+    midpoints of three equal bins between its stance width and leg spread).
     """
 
-    step_radii: tuple[PositiveMetres, ...] = Field(default_factory=lambda: _default("step_radii"), min_length=1)
+    step_radii: Optional[tuple[PositiveMetres, ...]] = Field(default=None, min_length=1)
     step_angles_deg: tuple[Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)], ...] = Field(
         default_factory=lambda: _default("step_angles_deg"), min_length=1
     )
@@ -229,12 +231,22 @@ class PlannerSettings(_Strict):
             raise _FieldError(("planner", "control_period"), f"must be a whole multiple of planner.dt = {self.dt} s")
         return self
 
-    def to_config(self, reach_factor: float = 1.5):
-        """The kernels' PlannerConfig (radians inside)."""
-        from mjxfall.kernels.planner import make_planner_config
+    def to_config(self, reach_factor: float = 1.5, robot=None):
+        """The kernels' PlannerConfig (radians inside).
 
-        return make_planner_config(**self.model_dump(include=set(PlannerSettings.model_fields)),
-                                   reach_factor=reach_factor)
+        ``robot``: the RobotParams whose stance width and leg spread give the
+        step radii when the table leaves them out (None: ``PLANNER_DEFAULTS``).
+        """
+        from mjxfall.kernels.planner import make_planner_config
+        from mjxfall.kernels.strategies import step_radii_for
+
+        values = self.model_dump(include=set(PlannerSettings.model_fields))
+        if values["step_radii"] is None:
+            del values["step_radii"]
+            if robot is not None:
+                stance = float(np.linalg.norm(np.subtract(*np.asarray(robot.foot_positions, np.float64))))
+                values["step_radii"] = step_radii_for(stance, float(robot.leg_spread))
+        return make_planner_config(**values, reach_factor=reach_factor)
 
 
 class SceneFile(_Strict):

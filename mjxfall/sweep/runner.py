@@ -90,20 +90,26 @@ def _mjx_model(robot):
 
 
 def check_models_run_in_mjx(config: ResolvedSweep) -> None:
-    """Put every model of a validate/oracle sweep into MJX once, before anything is written.
+    """The cheap model checks, before anything is written: every model's nominal pose has its CoM over
+    its soles (every tier), and goes into MJX (validate and oracle tiers).
 
     Raises:
-      ConfigError: one line naming the sweep file, the model and what MJX
+      ConfigError: one line naming the sweep file, the model and the
+        problem: the CoM outside the soles and how to fix it, or what MJX
         does not implement (for example a solver, or a pair of geom types
         that collide).
     """
-    if config.tier not in ("validate", "oracle"):
-        return
-    from mjxfall.sim.model_check import MJX_REFUSALS, refusal_text
+    from mjxfall.sim.model_check import MJX_REFUSALS, refusal_text, support_check
 
     for i, model in enumerate(config.models):
         spec = model_spec_path(config, i).resolve()
         robot = _load_robot(str(spec), spec.stat().st_mtime_ns)
+        support = support_check(robot.planner_params())
+        if not support.ok:
+            raise ConfigError(f"{config.source}: grid.models[{i}]: model '{model.name}': {support.name}: "
+                              f"{support.value}; fix: {support.fix}")
+        if config.tier not in ("validate", "oracle"):
+            continue
         try:
             _mjx_model(robot)
         except MJX_REFUSALS as exc:
@@ -121,11 +127,12 @@ def context(config: ResolvedSweep, model: int, scene: int) -> _Context:
     robot = _load_robot(str(spec), spec.stat().st_mtime_ns)
     mx = _mjx_model(robot) if config.tier in ("validate", "oracle") else None
     reach = float(config.scenes[scene].reach_factor)
-    planners = [v.to_config(reach) for v in config.planner_variants]
+    params = robot.planner_params()
+    planners = [v.to_config(reach, params) for v in config.planner_variants]
     rollouts = []
     if mx is not None:
         rollouts = [rollout_config(config, robot, p) for p in planners]
-    ctx = _Context(robot, mx, robot.planner_params(), planners, rollouts, set(), body_names(robot))
+    ctx = _Context(robot, mx, params, planners, rollouts, set(), body_names(robot))
     _CONTEXTS[key] = ctx
     return ctx
 

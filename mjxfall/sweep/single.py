@@ -68,7 +68,7 @@ def plan_one(
       (report dict ready for JSON, PlanPicture to draw).
     """
     robot = spec.robot_params() if robot is None else robot
-    config = spec.planner.to_config(spec.scene.reach_factor)
+    config = spec.planner.to_config(spec.scene.reach_factor, robot)
     objects = jnp.asarray(spec.scene.object_array())
     height = float(robot.com_height) if height_m is None else height_m
     push = Push(
