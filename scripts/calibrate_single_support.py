@@ -14,7 +14,10 @@ same, deterministic), evaluates every candidate with the planner over a grid
 of the two figures, and prints |predicted - MJX| by strategy kind (median,
 p90) for each, with the best setting fitted on the even push directions and
 scored on the odd ones (held out) and on all. Only the planner's model
-changes, so the dataset's MJX directions stay the ground truth.
+changes, so the dataset's MJX directions stay the ground truth, with one
+caveat: the steps' MJX directions are those of the step durations the
+dataset's planner gave the executor, so score steps only on a dataset of
+the same planner timing (the lifts do not depend on it).
 
     .venv/bin/python scripts/calibrate_single_support.py sweeps/paper_scene.toml out/paper_scene_oracle
 
@@ -39,7 +42,7 @@ sys.path.insert(0, str(ROOT))
 
 from mjxfall.kernels.angles import wrap_angle  # noqa: E402
 from mjxfall.kernels.planner import evaluate_candidates  # noqa: E402
-from mjxfall.store import read_dataset  # noqa: E402
+from mjxfall.store import read_dataset, read_manifest  # noqa: E402
 from mjxfall.sweep import runner  # noqa: E402
 from mjxfall.sweep.config import load_sweep  # noqa: E402
 from mjxfall.sweep.grid import push_grid  # noqa: E402
@@ -120,6 +123,10 @@ def main(argv=None) -> int:
 
     ctx = runner.context(config, 0, 0)
     base_params, planner = ctx.params, ctx.planner_configs[0]
+    # The candidates the dataset simulated: its own step radii (robot-derived ones may differ).
+    recorded = (read_manifest(args.dataset) or {}).get("config", {}).get("planner_variants", [{}])[0].get("step_radii")
+    if recorded:
+        planner = planner.replace(step_radii=jnp.asarray(recorded, jnp.float32))
     rigid = base_params.replace(stance_sole_scale=jnp.ones(2, jnp.float32),
                                 lift_unload_time=jnp.asarray(ctx.robot.lift_time, jnp.float32))
     results = []
