@@ -999,7 +999,7 @@ def planner_figures(
         derived["min_foot_gap"] = 2.0 * float(np.max(soles.half_extents[:, 1])) + FOOT_GAP_CLEARANCE
     touchdown = TOUCHDOWN_PER_COM_HEIGHT * com_height if pl.touchdown_height is None else float(pl.touchdown_height)
     if touchdown >= com_height:
-        raise ctx.error("planner.touchdown_height", f"{pl.touchdown_height} m is not below the nominal CoM height")
+        raise ctx.error("planner.touchdown_height", f"{touchdown:g} m is not below the nominal CoM height")
     leg_spread = derived.get("leg_spread", pl.leg_spread)
     min_gap = derived.get("min_foot_gap", pl.min_foot_gap)
     stance = 0.0
