@@ -678,8 +678,7 @@ def test_planner_figures_left_out_come_from_the_robot(tmp_path, asimo):
     path.write_text(text)
     robot = load_robot(None, path)
     m, d = asimo.m, asimo.pose.data
-    hip = _id(m, _BODY, "l_thigh") if mujoco.mj_name2id(m, _BODY, "l_thigh") >= 0 else None
-    assert hip is not None
+    hip = _id(m, _BODY, "l_thigh")
     sole = d.xpos[asimo.soles.foot_bodies[0]] + d.xmat[asimo.soles.foot_bodies[0]].reshape(3, 3) @ asimo.soles.sole_pos[0]
     assert robot.leg_spread == pytest.approx(0.9 * np.linalg.norm(d.xpos[hip] - sole), abs=1e-9)
     com_height = d.subtree_com[asimo.trunk.body][2] - asimo.floor.z

@@ -570,9 +570,7 @@ def resolve_soles(parsed: Parsed, m: mujoco.MjModel, trunk: Trunk) -> Soles:
                 raise ctx.error(f"feet.{side}.sole_geom", f"geom {foot.sole_geom!r} is not in body {foot.body!r}")
             if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX:
                 raise ctx.error(f"feet.{side}.sole_geom", f"geom {foot.sole_geom!r} is not a box")
-            rot = np.zeros(9)
-            mujoco.mju_quat2Mat(rot, m.geom_quat[g])
-            rot = rot.reshape(3, 3)
+            rot = _geom_rotation(m, g)
             hx, hy, hz = m.geom_size[g]
             sole_geoms.append(g)
             sole_pos.append(m.geom_pos[g] + rot @ np.array([0.0, 0.0, -hz]))
