@@ -179,6 +179,7 @@ def plan(
     console.print(table)
     shaping = f", partial inertia shaping towards {p['desired_direction_deg']:.1f} deg" if p["partial_shaping"] else ""
     flag = " (unavoidable: no safe region)" if p["unavoidable"] else ""
+    flag += " (step target refined off the grid)" if p["step_refined"] else ""
     if p["catches_fall"]:
         console.print(f"chosen: [bold]{p['strategy']}[/bold] -> the step catches the fall (no touchdown predicted)")
     else:

@@ -131,6 +131,7 @@ COLUMNS: tuple[Column, ...] = tuple(
         Column("na_predicted_safe", _B, "", "No Action's score is <= 1"),
         Column("partial_shaping", _B, "", "chosen candidate unsafe but a safe region exists: partial inertia shaping"),
         Column("desired_direction_deg", _F64, "deg", "direction inertia shaping steers towards"),
+        Column("step_refined", _B, "", "the chosen step's target was refined off the grid (planner refine_steps)"),
         Column("candidate_direction_deg", pa.list_(_F32), "deg", "every candidate's predicted fall direction"),
         Column("candidate_score", pa.list_(_F32), "", "every candidate's score (inf where invalid)"),
         Column("candidate_valid", pa.list_(_B), "", "every candidate's validity"),

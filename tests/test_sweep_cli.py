@@ -144,15 +144,15 @@ def test_rerun_gives_identical_data(plan_dataset, plan_config, workdir):
 #: controller became the default, and when the ASIMO-like spec gained its single-support figures): datasets resume
 #: only while these hold, so they change only on purpose, with the config schema or the model files.
 BUNDLED_SHA256 = {
-    ("sweeps/quick.toml", None): "ed4805f88cd9664fdf5d556bab2d88dbbbebb0f1aa461ec0226a53d2e7ab34ea",
-    ("sweeps/quick.toml", 'plan'): "7abecdf2ccde57382bda2dccdfea01ca5c650793055e5ed2da3468af124d574d",
-    ("sweeps/quick.toml", 'oracle'): "c796634fadcedfaa80e72c14a14be3a4dbd643b7b294addba8f9d80a81543571",
-    ("sweeps/paper_scene.toml", None): "43873769305bcb77caaaa3aa51ac8945e4b1a8d5a4dfa30466f703490729895c",
-    ("sweeps/paper_scene.toml", 'plan'): "87972e0a7357144b8d134698b90f8d714b9b42c724daf984cfb1688b057566ca",
-    ("sweeps/paper_scene.toml", 'oracle'): "1f9045e7b7b26ad4c66c887b61c93dc5a5476fa24a94dd9d5c08577da34fd712",
-    ("benchmarks/sweep_10k.toml", None): "f36befcecebebc16963f311724258c603172db42376ec047c4d39051577e169b",
-    ("benchmarks/sweep_10k.toml", 'plan'): "bff6305557228667c1d14926775d77b4503cc4754cb11cfdda1ddbcaf5c57cce",
-    ("benchmarks/sweep_10k.toml", 'oracle'): "9fe0c5aa4ea50477a15d8a795cb6627cc5cefeda985620a8692201bd68374780",
+    ("sweeps/quick.toml", None): "3628cca3ed56dec006edbedcd7c63ddf91ae9b5718bd9db0306f2a13600ad8b5",
+    ("sweeps/quick.toml", 'plan'): "9cc240eacbe1142b64f240e28ca28b45c51c469179f99c95b0974eafc91a57e5",
+    ("sweeps/quick.toml", 'oracle'): "18bdce0dea128be9be2370eb204ddc832f0d4543d8ceaba28fd87d5cd363df39",
+    ("sweeps/paper_scene.toml", None): "3ed8ee3adaed467158317c738f2fd2aa13090ec3415894cd29634a75a98d9213",
+    ("sweeps/paper_scene.toml", 'plan'): "dd177ca50ab67559332d07985ae34ecd5505cbeb5f4429b08cca244a2ce612e8",
+    ("sweeps/paper_scene.toml", 'oracle'): "595677a524cb254d8ad0065b1deac71c5395d7e76dcd1fb6692f2f4537bc85a0",
+    ("benchmarks/sweep_10k.toml", None): "d44432244cae1ddbee87fc64fd64b379a1bca46a9c1d0d37bd510aa5e3021a9f",
+    ("benchmarks/sweep_10k.toml", 'plan'): "fbcd4685737a55d301446c10b0e1dd6d0a82999fad3775f188f88f8fcd3a3498",
+    ("benchmarks/sweep_10k.toml", 'oracle'): "781478c9e87da653f65c841d3a3dfd1de7b3b9dd222e73fcd4c7009100898c62",
 }
 
 

@@ -13,6 +13,8 @@ part of one scenario, and the function still batches with ``vmap`` outside.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -21,8 +23,11 @@ from mjxfall.kernels.angles import safe_atan2, wrap_angle
 from mjxfall.kernels.geometry import SafeRegions, safe_fall_regions
 from mjxfall.kernels.pendulum import predict_fall
 from mjxfall.kernels.robot_params import LEFT, RIGHT, RobotParams
-from mjxfall.kernels.scoring import nearest_safe_bisector, score_directions
-from mjxfall.kernels.strategies import Strategy, allowable_step, step_targets, step_time, swing_leg_jacobian
+from mjxfall.kernels.refine import projected_descent
+from mjxfall.kernels.scoring import (bisector_surrogate, clip_to_region, nearest_region, nearest_safe_bisector,
+                                     score_directions)
+from mjxfall.kernels.strategies import (Strategy, allowable_step, project_allowable, step_targets, step_time,
+                                        swing_leg_jacobian)
 from mjxfall.kernels.support import support_polygon
 
 
@@ -43,10 +48,19 @@ class PlannerConfig:
       collinear_tolerance: control trigger residual, m.
       control_time_limit: plan at the latest this long after the fall
         trigger, s.
+      refine_step_size: first move of step refinement, m (each later move
+        is ``refine.STEP_DECAY`` of the one before).
+      shaping_turn_weight: refinement of the partial-shaping direction: the
+        price of turning the fall, in score per (turn / pi)^2.
       dt: pendulum time step, s (static).
       n_steps: pendulum steps per phase; horizon = dt * n_steps (static).
       control_stride: pendulum steps per control period (static).
       collinear_window: K, capture points tested for collinearity (static).
+      refine_steps: projected gradient steps that refine the best grid step
+        target off the grid (``refine_best_step``); 0 is the grid alone (static).
+      refine_shaping_steps: gradient steps that refine the desired direction
+        of partial inertia shaping (``refine_desired_direction``); 0
+        keeps the bisector of the nearest safe region (static).
     """
 
     step_radii: jax.Array
@@ -57,10 +71,14 @@ class PlannerConfig:
     inclination_limit: jax.Array
     collinear_tolerance: jax.Array
     control_time_limit: jax.Array
+    refine_step_size: jax.Array
+    shaping_turn_weight: jax.Array
     dt: float = _struct.static_field(default=0.02)
     n_steps: int = _struct.static_field(default=75)
     control_stride: int = _struct.static_field(default=1)
     collinear_window: int = _struct.static_field(default=5)
+    refine_steps: int = _struct.static_field(default=0)
+    refine_shaping_steps: int = _struct.static_field(default=0)
 
     @property
     def n_candidates(self) -> int:
@@ -81,6 +99,10 @@ PLANNER_DEFAULTS = dict(
     horizon=1.5,
     control_period=0.02,
     collinear_window=5,
+    refine_steps=0,
+    refine_step_size=0.06,
+    refine_shaping_steps=0,
+    shaping_turn_weight=0.5,
 )
 
 
@@ -100,10 +122,14 @@ def make_planner_config(**values) -> PlannerConfig:
         inclination_limit=f32(jnp.deg2rad(v["inclination_limit_deg"])),
         collinear_tolerance=f32(v["collinear_tolerance"]),
         control_time_limit=f32(v["control_time_limit"]),
+        refine_step_size=f32(v["refine_step_size"]),
+        shaping_turn_weight=f32(v["shaping_turn_weight"]),
         dt=float(v["dt"]),
         n_steps=int(round(v["horizon"] / v["dt"])),
         control_stride=max(1, int(round(v["control_period"] / v["dt"]))),
         collinear_window=int(v["collinear_window"]),
+        refine_steps=int(v["refine_steps"]),
+        refine_shaping_steps=int(v["refine_shaping_steps"]),
     )
 
 
@@ -178,6 +204,8 @@ class Plan:
         but a safe region exists.
       steady: bool, the fall was steady at the control trigger.
       unavoidable: bool, no safe fall region exists.
+      refined: bool, the chosen candidate is a step whose target gradient
+        refinement moved off the grid (``PlannerConfig.refine_steps``).
       regions: the SafeRegions about the CoM ground projection.
       candidates: every candidate's prediction.
     """
@@ -192,6 +220,7 @@ class Plan:
     partial_shaping: jax.Array
     steady: jax.Array
     unavoidable: jax.Array
+    refined: jax.Array
     regions: SafeRegions
     candidates: Candidates
 
@@ -242,6 +271,89 @@ def _direction(start, end):
     return wrap_angle(safe_atan2(delta[1], delta[0]))
 
 
+class StepLanding(NamedTuple):
+    """One step of the swing foot: its timing, whether it may be taken, and the robot as it lands.
+
+    Attributes:
+      target: (2,) swing sole centre after the step, m. duration: s, lift and
+      landing included (the candidate's switch time). complete: the foot lands
+      before the tipping robot touches down, within the horizon. valid: the
+      stance foot is down, the target allowable and the step complete.
+      land_pos, land_vel: (3,) CoM at landing, m, m/s. land_polygon, land_mask:
+      the hull of both soles after the step (``robot_polygon``).
+    """
+
+    target: jax.Array
+    duration: jax.Array
+    complete: jax.Array
+    valid: jax.Array
+    land_pos: jax.Array
+    land_vel: jax.Array
+    land_polygon: jax.Array
+    land_mask: jax.Array
+
+
+def step_landing(state: RobotState, swing, target, tip, robot: RobotParams, config: PlannerConfig) -> StepLanding:
+    """A step of the ``swing`` foot to ``target``, up to its landing (phase 1 of a step candidate).
+
+    Args:
+      state: the robot at the control trigger.
+      swing: ``LEFT`` or ``RIGHT`` (may be traced). target: (2,) m.
+      tip: (path_pos, path_vel, falls, time) of the pendulum tipping about
+        the stance sole alone from the control trigger.
+      robot, config: parameters.
+    """
+    centers, yaws, contact = state.sole_centers, state.sole_yaws, state.in_contact
+    tip_path_pos, tip_path_vel, tip_falls, tip_time = tip
+    stance = 1 - swing
+    side = jnp.where(swing == LEFT, 1.0, -1.0).astype(state.com_pos.dtype)
+    # d(p_R - p_L): the right foot moving adds, the left foot moving subtracts.
+    displacement = side * -(target - centers[swing])
+    duration = step_time(
+        displacement, swing_leg_jacobian(robot.foot_jacobian, swing), robot.leg_velocity_limits,
+        robot.lift_time, robot.landing_time,
+    )
+    complete = ~(tip_falls & (tip_time <= duration)) & (duration < config.dt * config.n_steps)
+    allowed = allowable_step(target, centers[stance], yaws[stance], swing, robot.leg_spread, robot.min_foot_gap)
+    land_pos, land_vel = state_at(tip_path_pos, tip_path_vel, duration, config.dt)
+    land_poly, land_mask = robot_polygon(centers.at[swing].set(target), yaws, jnp.ones(2, bool), robot)
+    valid = contact[stance] & allowed & complete
+    return StepLanding(target, duration, complete, valid, land_pos, land_vel, land_poly, land_mask)
+
+
+def stance_tipping(state: RobotState, swing, robot: RobotParams, config: PlannerConfig):
+    """The pendulum tipping about the stance sole alone while the ``swing`` foot travels: a FallPrediction."""
+    return _fall(state.com_pos, state.com_vel, state.sole_centers, state.sole_yaws, jnp.arange(2) == 1 - swing,
+                 robot, config)
+
+
+def step_prediction(state: RobotState, swing, target, tip, robot: RobotParams, config: PlannerConfig) -> dict:
+    """A step candidate's whole prediction: ``step_landing``, then the fall on the polygon after it.
+
+    Returns:
+      dict of scalars: direction (rad), time (s from the control trigger to
+      touchdown), falls, caught, switch_time (the landing, s), complete, valid.
+    """
+    land = step_landing(state, swing, target, tip, robot, config)
+    after = predict_fall(land.land_pos, land.land_vel, land.land_polygon, land.land_mask, robot.touchdown_height,
+                         dt=config.dt, n_steps=config.n_steps)
+    return dict(direction=_direction(state.com_pos, after.final_pos), time=land.duration + after.time,
+                falls=after.falls, caught=after.recovered, switch_time=land.duration, complete=land.complete,
+                valid=land.valid)
+
+
+def candidate_scores(direction, caught, valid, regions: SafeRegions, w1):
+    """The planner's score of candidates: the fall direction's score, 0 where the fall is caught, +inf where invalid.
+
+    A caught fall scores 0, not falling being the safest fall; one whose
+    pendulum has merely not landed within the horizon is scored on the
+    direction it was falling in.
+    """
+    raw = score_directions(direction, regions, w1)
+    score = jnp.where(caught & jnp.isfinite(raw), 0.0, raw)
+    return jnp.where(valid, score, jnp.inf)
+
+
 def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerConfig) -> Candidates:
     """Predict the fall of every candidate strategy (scores left at +inf).
 
@@ -290,25 +402,14 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
         stance = 1 - swing
         side = jnp.where(swing == LEFT, 1.0, -1.0).astype(dtype)
         targets = step_targets(centers[stance], yaws[stance], config.step_radii, side * config.step_angles)
-
-        def one(target):
-            # d(p_R - p_L): the right foot moving adds, the left foot moving subtracts.
-            displacement = side * -(target - centers[swing])
-            duration = step_time(
-                displacement, swing_leg_jacobian(robot.foot_jacobian, swing), robot.leg_velocity_limits,
-                robot.lift_time, robot.landing_time,
-            )
-            complete = ~(tip_falls & (tip_time <= duration)) & (duration < config.dt * config.n_steps)
-            allowed = allowable_step(target, centers[stance], yaws[stance], swing, robot.leg_spread, robot.min_foot_gap)
-            land_pos, land_vel = state_at(tip_path_pos, tip_path_vel, duration, config.dt)
-            land_poly, land_mask = polygon(centers.at[swing].set(target), jnp.ones(2, bool))
-            valid = contact[stance] & allowed & complete
-            return target, duration, complete, valid, land_pos, land_vel, land_poly, land_mask
-
-        return jax.vmap(one)(targets)
+        tip = (tip_path_pos, tip_path_vel, tip_falls, tip_time)
+        return jax.vmap(lambda target: step_landing(state, swing, target, tip, robot, config))(targets)
 
     step_results = jax.vmap(steps)(swings, tipping.path_pos, tipping.path_vel, tipping.falls, tipping.time)
-    targets, durations, step_complete, step_valid, land_pos, land_vel, land_poly, land_mask = step_results
+    targets, durations, step_complete, step_valid = (step_results.target, step_results.duration,
+                                                     step_results.complete, step_results.valid)
+    land_pos, land_vel, land_poly, land_mask = (step_results.land_pos, step_results.land_vel,
+                                                step_results.land_polygon, step_results.land_mask)
     n_step = 2 * targets.shape[1]
 
     # Phase 2: [LL, LR, steps of the left foot, steps of the right foot].
@@ -351,6 +452,88 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
     )
 
 
+def refine_best_step(state: RobotState, cands: Candidates, regions: SafeRegions, robot: RobotParams,
+                     config: PlannerConfig) -> tuple[Candidates, jax.Array]:
+    """Move the best-scoring grid step off the grid where that lowers its score (``kernels.refine``).
+
+    From the best step candidate's target, ``config.refine_steps``
+    projected gradient steps on the bisector surrogate of its predicted fall
+    direction (``scoring.bisector_surrogate``), each projected onto the
+    allowable stepping region (``strategies.project_allowable``). A target
+    that scores strictly lower and is valid (allowable, and landing before
+    the tipping robot touches down) replaces that candidate's row: its
+    target, timing, prediction and score. The candidate layout is unchanged,
+    so the executor and the oracle run the refined step as any other.
+
+    Returns:
+      (candidates, index of the replaced row, or -1 when no row improved).
+    """
+    n = cands.score.shape[0]
+    step_scores = jnp.where(jnp.arange(n) >= 3, cands.score, jnp.inf)
+    best = jnp.argmin(step_scores).astype(jnp.int32)
+    swing = jnp.where(cands.strategy[best] == Strategy.STEP_LEFT, LEFT, RIGHT)
+    stance = 1 - swing
+    tipping = stance_tipping(state, swing, robot, config)
+    tip = (tipping.path_pos, tipping.path_vel, tipping.falls, tipping.time)
+
+    def predict(target):
+        return step_prediction(state, swing, target, tip, robot, config)
+
+    result = projected_descent(
+        predict,
+        surrogate=lambda p: bisector_surrogate(p["direction"], regions),
+        score=lambda p: candidate_scores(p["direction"], p["caught"], p["valid"], regions, config.w1),
+        project=lambda t: project_allowable(t, state.sole_centers[stance], state.sole_yaws[stance], swing,
+                                            robot.leg_spread, robot.min_foot_gap),
+        start=jnp.nan_to_num(cands.target[best]),
+        start_score=step_scores[best],
+        n_steps=config.refine_steps,
+        step_size=config.refine_step_size,
+    )
+    p = result.prediction
+
+    def put(column, value):
+        return jnp.where(result.improved, column.at[best].set(jnp.asarray(value, column.dtype)), column)
+
+    cands = cands.replace(
+        target=put(cands.target, result.point), direction=put(cands.direction, p["direction"]),
+        time=put(cands.time, p["time"]), falls=put(cands.falls, p["falls"]), caught=put(cands.caught, p["caught"]),
+        switch_time=put(cands.switch_time, p["switch_time"]), complete=put(cands.complete, p["complete"]),
+        valid=put(cands.valid, p["valid"]), score=put(cands.score, result.score),
+    )
+    return cands, jnp.where(result.improved, best, -1).astype(jnp.int32)
+
+
+def refine_desired_direction(predicted, regions: SafeRegions, config: PlannerConfig):
+    """The partial-shaping direction: a point of the safe region nearest ``predicted`` that is safe and near.
+
+    The grid's choice is the region's bisector, the safest direction in it
+    but the farthest to turn to. Shaping turns a fall by a limited angle in
+    the time it has, so ``config.refine_shaping_steps`` projected gradient
+    steps (within the region) minimise score(u) + shaping_turn_weight *
+    (turn / pi)^2, turn = |wrap(u - predicted)|, starting from the bisector.
+    Without a valid region the bisector rule's answer is returned.
+
+    Returns:
+      rad in [-pi, pi).
+    """
+    index = nearest_region(predicted, regions)
+    start = nearest_safe_bisector(predicted, regions)
+
+    def objective(u):
+        turn = wrap_angle(u - predicted) / jnp.pi
+        return score_directions(u, regions, config.w1) + config.shaping_turn_weight * turn * turn
+
+    result = projected_descent(
+        predict=objective, surrogate=lambda j: j, score=lambda j: j,
+        project=lambda u: clip_to_region(u, index, regions),
+        start=start, start_score=objective(start), n_steps=config.refine_shaping_steps,
+        step_size=0.25 * regions.width[index],
+    )
+    ok = jnp.any(regions.valid) & jnp.isfinite(result.score)
+    return wrap_angle(jnp.where(ok, result.point, start))
+
+
 def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: PlannerConfig) -> Plan:
     """Choose a strategy at the control trigger (DESIGN 3.6).
 
@@ -362,6 +545,11 @@ def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: Pl
        included.
     4. If that is unsafe, set partial inertia shaping towards the bisector of
        the safe region nearest its predicted direction.
+
+    With ``config.refine_steps`` > 0 the best grid step is first refined off
+    the grid (``refine_best_step``), and the refined step competes in 2-3 as
+    any other; with ``config.refine_shaping_steps`` > 0 the partial-shaping
+    direction of 4 is refined within its region (``refine_desired_direction``).
 
     A candidate whose fall is caught (the pendulum's capture point comes
     inside the polygon after the lift or step) scores 0: not falling is the
@@ -383,10 +571,11 @@ def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: Pl
     relative = objects.at[:, :2].add(-state.com_pos[:2])
     regions = safe_fall_regions(relative, robot.robot_radius, robot.height, config.reach_factor)
     cands = evaluate_candidates(state, robot, config)
-    raw = score_directions(cands.direction, regions, config.w1)
-    score = jnp.where(cands.caught & jnp.isfinite(raw), 0.0, raw)
-    score = jnp.where(cands.valid, score, jnp.inf)
-    cands = cands.replace(score=score)
+    cands = cands.replace(score=candidate_scores(cands.direction, cands.caught, cands.valid, regions, config.w1))
+    refined_row = jnp.int32(-1)
+    if config.refine_steps > 0:
+        cands, refined_row = refine_best_step(state, cands, regions, robot, config)
+    score = cands.score
 
     unavoidable = ~jnp.any(regions.valid)
     lifts = jnp.where((jnp.arange(score.shape[0]) >= 1) & (jnp.arange(score.shape[0]) < 3), score, jnp.inf)
@@ -400,7 +589,10 @@ def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: Pl
     predicted = cands.direction[chosen]
     chosen_score = score[chosen]
     partial = (chosen_score > 1.0) & ~unavoidable
-    desired = jnp.where(partial, nearest_safe_bisector(predicted, regions), predicted)
+    aim = nearest_safe_bisector(predicted, regions)
+    if config.refine_shaping_steps > 0:
+        aim = refine_desired_direction(predicted, regions, config)
+    desired = jnp.where(partial, aim, predicted)
     strategy = cands.strategy[chosen]
     is_step = strategy >= Strategy.STEP_LEFT
     return Plan(
@@ -414,6 +606,7 @@ def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: Pl
         partial_shaping=partial,
         steady=jnp.asarray(steady, bool),
         unavoidable=unavoidable,
+        refined=chosen == refined_row,
         regions=regions,
         candidates=cands,
     )

@@ -47,6 +47,12 @@ def _region_of(theta, regions: SafeRegions):
     return index, jnp.any(inside, axis=-1)
 
 
+def nearest_region(theta, regions: SafeRegions):
+    """Index (int32, shape of theta) of the region containing ``theta``, else of the nearest one (ties to the wider)."""
+    theta = jnp.asarray(theta, dtype=jnp.result_type(theta, regions.start))
+    return _region_of(theta, regions)[0]
+
+
 def score_directions(theta, regions: SafeRegions, w1=0.5):
     """Score fall directions against safe regions; lower is safer.
 
@@ -136,3 +142,34 @@ def worst_score_on_arc(theta, target, regions: SafeRegions, w1=0.5, n_samples: i
     arc = theta[..., None] + turn[..., None] * fractions
     return jnp.max(score_directions(arc, regions, w1), axis=-1)
 
+
+
+def bisector_surrogate(theta, regions: SafeRegions):
+    """A smooth distance from ``theta`` to the bisector b of its region: 1 - cos(theta - b).
+
+    The region is the one containing theta, else the nearest (as
+    ``nearest_safe_bisector``), and the choice carries no gradient. Unlike
+    the score it is smooth at the bisector and finite where the score is
+    infinite or flat, so a gradient step on it turns a fall towards the
+    middle of the nearest safe region (``kernels.refine``).
+
+    Args:
+      theta: directions, rad, any shape.
+      regions: SafeRegions of one scene.
+
+    Returns:
+      Values in [0, 2], the shape of theta.
+    """
+    theta = jnp.asarray(theta, dtype=jnp.result_type(theta, regions.start))
+    index, _ = _region_of(theta, regions)
+    return 1.0 - jnp.cos(theta - regions.bisector[index])
+
+
+def clip_to_region(theta, index, regions: SafeRegions, margin=1e-3):
+    """The direction of region ``index`` (its ends drawn in by ``margin``, rad) nearest ``theta``, rad in [0, 2 pi)."""
+    start, width = regions.start[index], regions.width[index]
+    inner = jnp.maximum(width - 2 * margin, 0.0)
+    offset = mod_2pi(jnp.asarray(theta) - start - margin)
+    past_end = offset - inner
+    clipped = jnp.where(offset <= inner, offset, jnp.where(past_end < TWO_PI - offset, inner, 0.0))
+    return mod_2pi(start + margin + clipped)

@@ -162,5 +162,46 @@ def allowable_step(target, stance_center, stance_yaw, swing, leg_spread, min_foo
     return reachable & (side * lateral >= min_foot_gap)
 
 
-__all__ = ["LEFT", "QUINTIC_PEAK_FACTOR", "RIGHT", "Strategy", "allowable_step", "damped_pinv", "step_radii_for", "step_targets",
+def project_allowable(target, stance_center, stance_yaw, swing, leg_spread, min_foot_gap, margin=1e-4):
+    """The point of the allowable stepping region (``allowable_step``) nearest ``target``.
+
+    The region is a disk (reach) cut by a half-plane (no crossing), both
+    shrunk by ``margin`` so that the result passes ``allowable_step`` after
+    rounding. The nearest point of a disk-and-half-plane is the disk's
+    nearest point if that lies in the half-plane, else the half-plane's if
+    that lies in the disk, else the nearer corner where the line meets the
+    circle. An empty region (the gap wider than the spread) gives the
+    stance-frame point at the gap on the swing side.
+
+    Args:
+      target: (2,) m. stance_center: (2,) m. stance_yaw: rad.
+      swing: LEFT or RIGHT (may be traced). leg_spread, min_foot_gap: m.
+      margin: m.
+
+    Returns:
+      (2,) m, in the ground frame.
+    """
+    c, s = jnp.cos(stance_yaw), jnp.sin(stance_yaw)
+    offset = target - stance_center
+    forward = c * offset[0] + s * offset[1]
+    side = jnp.where(swing == LEFT, 1.0, -1.0)
+    lateral = side * (-s * offset[0] + c * offset[1])  # > 0 towards the swing foot's own side
+    radius = jnp.maximum(leg_spread - margin, 0.0)
+    gap = min_foot_gap + margin
+
+    norm = jnp.sqrt(forward**2 + lateral**2)
+    shrink = jnp.where(norm > radius, radius / jnp.maximum(norm, 1e-12), 1.0)
+    disk = (forward * shrink, lateral * shrink)
+    plane = (forward, jnp.maximum(lateral, gap))
+    chord = jnp.sqrt(jnp.maximum(radius**2 - gap**2, 0.0))
+    corner = (jnp.clip(forward, -chord, chord), jnp.full_like(forward, gap))
+    disk_ok = disk[1] >= gap
+    plane_ok = plane[0] ** 2 + plane[1] ** 2 <= radius**2
+    f = jnp.where(disk_ok, disk[0], jnp.where(plane_ok, plane[0], corner[0]))
+    lat = jnp.where(disk_ok, disk[1], jnp.where(plane_ok, plane[1], corner[1]))
+    lat = side * lat
+    return stance_center + jnp.stack([c * f - s * lat, s * f + c * lat])
+
+
+__all__ = ["LEFT", "QUINTIC_PEAK_FACTOR", "RIGHT", "Strategy", "allowable_step", "damped_pinv", "project_allowable", "step_radii_for", "step_targets",
            "step_time", "swing_leg_jacobian"]

@@ -223,6 +223,10 @@ class PlannerSettings(_Strict):
     control_period: Annotated[float, Field(gt=0, allow_inf_nan=False)] = _default("control_period")
     dt: Annotated[float, Field(gt=0, le=0.05, allow_inf_nan=False)] = _default("dt")
     horizon: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = _default("horizon")
+    refine_steps: Annotated[int, Field(ge=0, le=64)] = _default("refine_steps")
+    refine_step_size: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False)] = _default("refine_step_size")
+    refine_shaping_steps: Annotated[int, Field(ge=0, le=64)] = _default("refine_shaping_steps")
+    shaping_turn_weight: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = _default("shaping_turn_weight")
 
     @model_validator(mode="after")
     def _time_grid(self):

@@ -108,6 +108,7 @@ def planner_columns(plan, active, control_time) -> dict:
         "na_predicted_safe": active & (na_score <= 1.0),
         "partial_shaping": plan.partial_shaping.astype(bool) & active,
         "desired_direction_deg": np.where(active, _degrees(plan.desired_direction), nan),
+        "step_refined": plan.refined.astype(bool) & active,
         "candidate_direction_deg": list(_degrees(cands.direction).astype(np.float32)),
         "candidate_score": list(np.asarray(cands.score, np.float32)),
         "candidate_valid": list(np.asarray(cands.valid, bool) & active[:, None]),

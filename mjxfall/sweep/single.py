@@ -106,6 +106,7 @@ def plan_one(
             "predicted_score": _finite_or_none(host.plan.predicted_score),
             "desired_direction_deg": float(np.degrees(host.plan.desired_direction)),
             "catches_fall": not bool(cands.falls[int(host.plan.chosen)]),
+            "step_refined": bool(host.plan.refined),
             "partial_shaping": bool(host.plan.partial_shaping),
             "unavoidable": bool(host.plan.unavoidable),
         },
