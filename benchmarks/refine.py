@@ -1,4 +1,4 @@
-"""Grid-only against grid + gradient refinement against denser grids, on the paper scene grid (DESIGN 3.6).
+"""Grid-only against grid + gradient refinement against denser grids, on the paper scene grid (beyond DESIGN 3.6).
 
 For the 540 pushes of ``sweeps/paper_scene.toml`` (36 directions x 15
 forces, 100 ms at the CoM height, the four objects of

@@ -43,7 +43,7 @@ def _release_compiled_programs():
 SHARED_SCOPES = {"tests/test_pass2_mujoco_c.py": "tests/test_shaping.py"}
 
 #: The slowest files first (cold, on a 2-core machine), so the workers finish together.
-SLOWEST_FIRST = ("tests/test_pass2_mujoco_c.py", "tests/test_shaping.py", "tests/test_planner.py",
+SLOWEST_FIRST = ("tests/test_pass2_mujoco_c.py", "tests/test_shaping.py", "tests/test_planner.py", "tests/test_refine.py",
                  "tests/test_report.py", "tests/test_second_humanoid.py")
 
 

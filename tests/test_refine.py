@@ -1,4 +1,4 @@
-"""Gradient refinement of the planner's grid (DESIGN 3.6): constructed narrow gaps, the stepping constraints,
+"""Gradient refinement of the planner's grid (kernels.refine): constructed narrow gaps, the stepping constraints,
 finite gradients, and the partial-shaping direction against brute force."""
 
 import jax
@@ -100,7 +100,7 @@ def _dense_targets(state):
 
 @pytest.fixture(scope="module")
 def gaps():
-    """Scenes whose only safe fall directions are a 2 deg gap that some off-grid step reaches and no grid candidate does.
+    """Scenes whose only safe directions are a 2 deg gap that some off-grid step reaches and no grid candidate does.
 
     The gap centres are the fall directions of a dense grid of step targets
     that lie at least 3 deg from the direction of every valid grid
@@ -190,7 +190,8 @@ def test_the_refinement_surrogate_has_finite_gradients_at_every_grid_step(gaps):
     steps = np.arange(3, len(c.strategy))
     targets = np.resize(c.target[steps], (N_DENSE, 2))  # the grid's steps, repeated to the compiled shape
     swings = np.where(np.resize(c.strategy[steps], N_DENSE) == Strategy.STEP_LEFT, LEFT, RIGHT)
-    _, _, g = _step_predictions(s, jnp.asarray(targets), jnp.asarray(swings), _take(jax.tree.map(jnp.asarray, grid.regions), 0))
+    regions = _take(jax.tree.map(jnp.asarray, grid.regions), 0)
+    _, _, g = _step_predictions(s, jnp.asarray(targets), jnp.asarray(swings), regions)
     g = np.asarray(g)[: len(steps)]
     assert np.all(np.isfinite(g))
     assert np.mean(np.linalg.norm(g, axis=1) > 0) >= 0.5
@@ -236,7 +237,8 @@ def test_refined_shaping_direction_matches_brute_force(weight):
         samples = start[j] + np.linspace(1e-3, width[j] - 1e-3, 2001)
         turn = np.asarray(wrap_angle(samples - p)) / np.pi
         objective = np.asarray(score_directions(jnp.asarray(samples, jnp.float32), regions, GRID.w1)) + weight * turn**2
-        mine = float(score_directions(jnp.float32(u), regions, GRID.w1)) + weight * float(wrap_angle(u - p) / np.pi) ** 2
+        turn_u = float(wrap_angle(u - p) / np.pi)
+        mine = float(score_directions(jnp.float32(u), regions, GRID.w1)) + weight * turn_u**2
         assert mine <= objective.min() + 0.02 * (1 + weight)
         if weight == 0.0:  # the score alone: the bisector, the grid's choice
             assert abs(float(wrap_angle(u - (start[j] + width[j] / 2)))) < np.deg2rad(1.0)

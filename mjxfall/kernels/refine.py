@@ -1,4 +1,4 @@
-"""Projected gradient refinement of the planner's grid choices (DESIGN 3.6, refinement).
+"""Projected gradient refinement of the planner's grid choices (beyond DESIGN 3.6, which searches the grid alone).
 
 The paper searches step targets over a fixed grid, so a safe region narrower
 than the grid spacing (as seen from the stance foot) can fall between two

@@ -203,5 +203,5 @@ def project_allowable(target, stance_center, stance_yaw, swing, leg_spread, min_
     return stance_center + jnp.stack([c * f - s * lat, s * f + c * lat])
 
 
-__all__ = ["LEFT", "QUINTIC_PEAK_FACTOR", "RIGHT", "Strategy", "allowable_step", "damped_pinv", "project_allowable", "step_radii_for", "step_targets",
-           "step_time", "swing_leg_jacobian"]
+__all__ = ["LEFT", "QUINTIC_PEAK_FACTOR", "RIGHT", "Strategy", "allowable_step", "damped_pinv", "project_allowable",
+           "step_radii_for", "step_targets", "step_time", "swing_leg_jacobian"]
