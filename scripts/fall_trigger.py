@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--spec", default=str(ROOT / "models" / "asimo_like.toml"))
     ap.add_argument("--scene", default=str(ROOT / "sweeps" / "figure1_scene.toml"))
-    ap.add_argument("--margins", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.03, 0.05], help="m")
+    ap.add_argument("--margins", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.03, 0.05, 0.06, 0.08], help="m")
     ap.add_argument("--limits", type=float, nargs="+", default=None,
                     help="inclination limits, deg (default: the planner's)")
     ap.add_argument("--directions", type=int, default=36)

@@ -69,7 +69,7 @@ def pytest_xdist_make_scheduler(config, log):
 
 # --------------------------------------------------------------------------
 # Where the suite's time goes: MJXFALL_COMPILE_LOG=FILE appends one line per XLA compile
-# (test id, seconds), to find the tests that compile the most.
+# (test id, seconds, the compiled function's name), to find the tests that compile the most.
 
 _CURRENT_TEST = {"id": "collection"}
 
@@ -85,6 +85,6 @@ if os.environ.get("MJXFALL_COMPILE_LOG"):
     def _log_compile(event: str, seconds: float, **kwargs) -> None:
         if event.endswith("backend_compile_duration"):
             with open(os.environ["MJXFALL_COMPILE_LOG"], "a") as log:
-                log.write(f"{_CURRENT_TEST['id']}\t{seconds:.3f}\n")
+                log.write(f"{_CURRENT_TEST['id']}\t{seconds:.3f}\t{kwargs.get('fun_name', '')}\n")
 
     jax.monitoring.register_event_duration_secs_listener(_log_compile)
