@@ -40,6 +40,7 @@ from mjxfall.store import read_dataset  # noqa: E402
 from mjxfall.sweep import runner  # noqa: E402
 from mjxfall.sweep.config import load_sweep  # noqa: E402
 from mjxfall.sweep.grid import push_grid  # noqa: E402
+from scripts.calibrate_single_support import latched_states  # noqa: E402
 
 DEPTHS_M = (0.0, 0.02, 0.04, 0.06, 0.08, 0.10)
 
@@ -77,7 +78,6 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "out" / "step_catch.json"))
     args = ap.parse_args(argv)
     runner.enable_compile_cache()
-    from mjxfall.sim import rollout
 
     config = load_sweep(args.sweep)
     frame = read_dataset(args.dataset).sort_values("push_id")
@@ -89,16 +89,13 @@ def main(argv=None) -> int:
     if len(frame) != len(grid):
         print(f"error: {args.dataset}: {len(frame)} rows, but {args.sweep} has {len(grid)} pushes", file=sys.stderr)
         return 2
-    objects = runner.scene_objects(config, 0)
-    pushes = grid.pushes(0, len(grid), len(grid))
-    p1 = rollout.pass1(ctx.mx, ctx.robot, pushes, jnp.broadcast_to(jnp.asarray(objects), (len(grid),) + objects.shape),
-                       ctx.rollout_configs[0])
+    states, triggered = latched_states(config, config.chunk_size)
     planner = ctx.planner_configs[0]
     caught, valid, depth, speed, duration, height = jax.tree.map(np.asarray, jax.jit(jax.vmap(
-        lambda s: landing_features(s, ctx.params, planner)))(p1.planner_state))
+        lambda s: landing_features(s, ctx.params, planner)))(states))
 
     status = np.stack(frame["oracle_candidate_status"].to_numpy())[:, 3:]
-    use = np.asarray(p1.control_triggered)[:, None] & valid[:, 3:] & (status != "")
+    use = triggered[:, None] & valid[:, 3:] & (status != "")
     pendulum = caught[:, 3:][use]
     mjx_caught = (status == "caught")[use]
     mjx_fell = np.isin(status, ["fell", "unavoidable"])[use]

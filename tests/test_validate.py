@@ -326,7 +326,7 @@ def test_rejection_reasons():
     assert rejection_label(0) == ""
 
 
-def test_a_fall_margin_spares_pushes_the_locked_robot_catches(mx, robot, config, validation):
+def test_a_fall_margin_spares_pushes_the_locked_robot_catches(mx, robot, config):
     """The fall trigger's margin (``PlannerConfig.fall_margin``): a false alarm spared, a fall kept.
 
     A 300 N sideways push (env 0, and its mirror image, env 2) takes the
