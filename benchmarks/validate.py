@@ -28,7 +28,12 @@ Method:
   step is still computed under ``vmap``), so env-steps =
   batch x n_steps per pass; the share of steps that advanced a live
   environment is reported as "active %". validate() counts 2 x n_steps per
-  push (pass 1 + pass 2).
+  push (pass 1 + pass 2). The passes stop once every environment of a call
+  is finished (``mjxfall.sim.segments``): the JSON's "simulated_fraction" is
+  the share of the n_steps a call actually simulated (1.0 where some push
+  is still moving at the cap); env-steps stay batch x n_steps, the work of
+  the same rollouts to the cap, so rates compare with bare MJX and C on the
+  same pushes.
 - Pushes: direction U(-pi, pi), force U(200, 600) N, 0.1 s, at the nominal
   CoM height (seed ``--seed``); objects: the scene of ``--scene`` (default
   ``sweeps/figure1_scene.toml``, 4 objects), the same for every push.
@@ -524,6 +529,11 @@ def _steps_active_pass2(p1, p2, n_steps: int, dt: float) -> float:
     return float(np.clip(steps, 0, n_steps).sum())
 
 
+def _simulated_fraction(results, n_steps: int) -> float:
+    """Steps the calls simulated (``steps_run``: the scan stops once every environment is finished) / the cap."""
+    return float(np.mean([min(int(np.asarray(r.steps_run)[0]), n_steps) for r in results]) / n_steps)
+
+
 def bench_batch(setup: Setup, pushes_all: dict, batch: int, args, c_roll: CRollout | None, bare_fn,
                 templates: dict | None = None, c_cache: dict | None = None) -> dict:
     """Every program at one batch size; returns the batch's row dict.
@@ -575,6 +585,7 @@ def bench_batch(setup: Setup, pushes_all: dict, batch: int, args, c_roll: CRollo
         t = time_program(p1_chunk, n_calls, args.repeats, args.max_timing_s)
         active = sum(_steps_active_pass1(p, T, setup.dt) for p in p1s)
         t["active_fraction"] = active / (n_calls * call * T)
+        t["simulated_fraction"] = _simulated_fraction(p1s, T)
         fell = np.asarray(p1s[0].fall_triggered)
         ctl = np.asarray(p1s[0].control_triggered)
         t["fall_triggered_fraction"] = float(fell.mean())
@@ -601,6 +612,7 @@ def bench_batch(setup: Setup, pushes_all: dict, batch: int, args, c_roll: CRollo
         t = time_program(p2_chunk, n_calls, args.repeats, args.max_timing_s)
         active = sum(_steps_active_pass2(a, b, T, setup.dt) for a, b in zip(p1s, p2s))
         t["active_fraction"] = active / (n_calls * call * T)
+        t["simulated_fraction"] = _simulated_fraction(p2s, T)
         finish("pass2", t, env_steps, recs["pass2"].memory())
         del p2s, plans
 

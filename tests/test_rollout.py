@@ -376,6 +376,23 @@ def test_gentle_push_does_not_fall(empty):
     assert np.abs(com[:, :2]).max() < 0.03 and com[:, 2].min() > 0.65
 
 
+def test_the_scan_stops_with_its_slowest_environment(empty, config, robot):
+    """The batch simulates the steps of its slowest environment, rounded up to a segment (``mjxfall.sim.segments``;
+    here one push is still moving at the 2 s cap: tests/test_validate.py shows a pass that stops before it); a
+    finished environment is frozen, so its recorded CoM stands still after its last monitored step, which is
+    what makes the filled records equal the full-length scan's."""
+    dt = robot.mj_model.opt.timestep
+    size = rollout.segment_length(config)
+    last = np.rint(empty.outcome.end_time / dt).astype(int)  # each env's last monitored step
+    needed = int(last.max()) + 1
+    steps_run = empty.steps_run
+    assert (steps_run == steps_run[0]).all()
+    assert steps_run[0] == min(-(-needed // size) * size, config.n_steps)
+    for e in range(B):
+        tail = empty.com_path[e][last[e] + 1:]  # the state after its last step on (empty: ran to the cap)
+        np.testing.assert_array_equal(tail, np.broadcast_to(tail[:1], tail.shape))
+
+
 def test_hard_pushes_fall_and_trigger(empty):
     for e in C_ENVS:
         assert empty.fall_triggered[e] and empty.control_triggered[e]

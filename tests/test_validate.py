@@ -73,16 +73,17 @@ _PASS2_TRACES = []
 
 @pytest.fixture(scope="module", autouse=True)
 def _count_pass2_traces():
-    """Count this module's traces of pass 2's per-environment scan (autouse: set up before the other fixtures)."""
-    original = P2._env_pass2
+    """Count this module's traces of pass 2 (its per-environment start runs once per trace; autouse: set up before
+    the other fixtures)."""
+    original = P2._env_start
 
     def counted(*args, **kwargs):
         _PASS2_TRACES.append(1)  # runs at trace time only
         return original(*args, **kwargs)
 
-    P2._env_pass2 = counted
+    P2._env_start = counted
     yield
-    P2._env_pass2 = original
+    P2._env_start = original
 
 
 @pytest.fixture(scope="module")
@@ -257,6 +258,19 @@ def test_validate_outputs_are_finite_and_flags_consistent(validation):
         print(f"env {e}: {Strategy(int(v.plan.strategy[e])).name}, baseline hit {b.hit[e]} safe {b.safe[e]}, "
               f"controller hit {c.hit[e]} safe {c.safe[e]}, rescued {v.rescued[e]}, harmed {v.harmed[e]}, "
               f"prediction error {math.degrees(v.prediction_error[e]):.1f} deg")
+
+
+def test_pass2_stops_once_every_environment_is_finished(validation, config, robot):
+    """Pass 2 simulates the steps of its slowest environment from the control trigger, rounded up to a segment
+    (``mjxfall.sim.segments``), not ``n_steps``: the cap is absolute time and pass 2 starts at the trigger."""
+    p1, p2 = validation.pass1, validation.pass2
+    dt = robot.mj_model.opt.timestep
+    size = rollout.segment_length(config)
+    ran = p2.executed
+    last = np.rint((p2.outcome.end_time[ran] - p1.latched.time[ran]) / dt).astype(int)  # last monitored step
+    assert (p2.steps_run == p2.steps_run[0]).all()
+    assert p2.steps_run[0] == -(-(int(last.max()) + 1) // size) * size
+    assert p2.steps_run[0] < config.n_steps
 
 
 def test_pass2_compiled_once(validation, hand):

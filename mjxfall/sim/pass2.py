@@ -4,7 +4,8 @@
 (``rollout.Latched``, rebuilt with ``rollout.restart_data``) and runs the fall
 controller (``mjxfall.sim.controller.control``: foot placement, optional
 inertia shaping, motors off past the maximum inclination) in one jitted
-``lax.scan`` of MJX steps vmapped over environments, with the monitor of
+scan of MJX steps vmapped over environments (``segments.run_segments``: it
+stops once every environment is finished), with the monitor of
 pass 1 (``outcomes.monitor_step``) continued from ``latched.monitor``: the
 rollout runs on to rest or the cap, hits checked every step.
 
@@ -29,7 +30,7 @@ from mjxfall.kernels.push import Push
 from mjxfall.kernels.robot_params import RobotParams
 from mjxfall.sim import controller as ctl
 from mjxfall.sim import execution as ex
-from mjxfall.sim import mjx_state, outcomes, rollout
+from mjxfall.sim import mjx_state, outcomes, rollout, segments
 from mjxfall.sim import shaping as sh
 from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
 from mjxfall.sim.rollout import Pass1Result, RolloutConfig
@@ -60,6 +61,9 @@ class Pass2Result:
       shaping: the shaper's final ``ShapingState``, None without a shaper.
       qpos_path: (B, F, nq) ``qpos`` every ``config.record_every`` steps from
         the control trigger when ``config.record_qpos``, else None.
+      steps_run: (B,) int32, MJX steps the batch simulated (the same in
+        every row): until every environment was finished, rounded up to a
+        segment (``segments.run_segments``), at most the cap.
     """
 
     outcome: Outcome
@@ -76,6 +80,7 @@ class Pass2Result:
     final_time: jax.Array
     shaping: Optional[object] = None
     qpos_path: Optional[jax.Array] = None
+    steps_run: Optional[jax.Array] = None
 
 
 @_struct.dataclass
@@ -92,19 +97,15 @@ class _Carry:
     reached_end: jax.Array
 
 
-def _env_pass2(m, push: Push, objects, latched, eplan: ex.ExecutionPlan, desired, com_at_control, start_done,
-               context, robot, tables: GeomTables, config: RolloutConfig, controller: ctl.Controller):
-    """Pass 2 of one environment from its latched state; returns (final carry, Outcome, recorded path)."""
-    dt = float(robot.mj_model.opt.timestep)
-    floor_z = float(robot.floor_z)
-    objects = jnp.asarray(objects, jnp.float32)
+def _env_start(m, latched, eplan: ex.ExecutionPlan, start_done, context, robot, controller: ctl.Controller) -> _Carry:
+    """The pass-2 carry of one environment at its latched state (done from the start where ``start_done``)."""
     dx = rollout.restart_data(m, latched)
     dtype = dx.qpos.dtype
     t0 = jnp.asarray(latched.time, dtype)
     cs = ctl.init_control(m, robot, mjx.fwd_position(m, dx), eplan, latched.controller.q_lock,
                           latched.controller.motors_off, controller, context)
     nan = jnp.full((), jnp.nan, dtype)
-    carry = _Carry(
+    return _Carry(
         dx=dx,
         cs=cs,
         mon=latched.monitor,
@@ -116,6 +117,15 @@ def _env_pass2(m, push: Push, objects, latched, eplan: ex.ExecutionPlan, desired
         drift=nan,
         reached_end=jnp.zeros((), bool),
     )
+
+
+def _env_pass2(m, push: Push, objects, carry: _Carry, k0, desired, context, robot, tables: GeomTables,
+               config: RolloutConfig, controller: ctl.Controller):
+    """Steps ``k0 ... k0 + segment_steps - 1`` of pass 2 of one environment; returns (carry, recorded path)."""
+    dt = float(robot.mj_model.opt.timestep)
+    floor_z = float(robot.floor_z)
+    objects = jnp.asarray(objects, jnp.float32)
+    dtype = carry.dx.qpos.dtype
 
     def body(c: _Carry, k):
         dx0 = c.dx
@@ -160,17 +170,30 @@ def _env_pass2(m, push: Push, objects, latched, eplan: ex.ExecutionPlan, desired
         )
         return new, rollout._record(config, None, dx0, k)
 
-    final, path = jax.lax.scan(body, carry, jnp.arange(config.n_steps))
-    outcome = outcomes.finish_outcome(final.mon, com_at_control, ~start_done, jnp.ones((), bool))
-    return final, outcome, path
+    return jax.lax.scan(body, carry, k0 + jnp.arange(rollout.segment_length(config)))
 
 
 def _pass2_run(m, pushes, objects, latched, eplans, desired, com_at_control, start_done, contexts, robot, tables,
                config, controller):
-    def one(push, objs, lat, ep, des, com, sd, cx):
-        return _env_pass2(m, push, objs, lat, ep, des, com, sd, cx, robot, tables, config, controller)
+    """Pass 2 of the batch, segment by segment until every environment is finished (``segments.run_segments``).
 
-    return jax.vmap(one)(pushes, objects, latched, eplans, desired, com_at_control, start_done, contexts)
+    Returns (final carry, Outcome, recorded path or None, steps simulated).
+    """
+    start = jax.vmap(lambda lat, ep, sd, cx: _env_start(m, lat, ep, sd, cx, robot, controller))
+    carry = start(latched, eplans, start_done, contexts)
+
+    def segment(c, k0):
+        def one(push, objs, cc, des, cx):
+            return _env_pass2(m, push, objs, cc, k0, des, cx, robot, tables, config, controller)
+
+        return jax.vmap(one)(pushes, objects, c, desired, contexts)
+
+    final, path, steps_run = segments.run_segments(segment, carry, n_steps=config.n_steps,
+                                                   segment_steps=config.segment_steps,
+                                                   all_done=lambda c: jnp.all(c.done))
+    outcome = jax.vmap(lambda mon, com, sd: outcomes.finish_outcome(mon, com, ~sd, jnp.ones((), bool)))(
+        final.mon, com_at_control, start_done)
+    return final, outcome, path, steps_run
 
 
 _pass2_jit = jax.jit(_pass2_run, static_argnames=("robot", "tables"))
@@ -273,7 +296,7 @@ def pass2(
         contexts = shaping_contexts(objects, p1.com_at_control, partial, rp, config.planner.reach_factor)
     args = _strong((pushes, objects, p1.latched, _f32_plan(eplans), desired, jnp.asarray(p1.com_at_control),
                     ~executed, contexts))
-    final, outcome, path = _pass2_jit(mjx_model, *args, robot=robot, tables=tables, config=config,
+    final, outcome, path, steps_run = _pass2_jit(mjx_model, *args, robot=robot, tables=tables, config=config,
                                       controller=_strong(controller))
     outcome = jax.tree.map(
         lambda new, old: jnp.where(executed.reshape(executed.shape + (1,) * (new.ndim - 1)), new, old), outcome,
@@ -294,6 +317,7 @@ def pass2(
         final_time=final.dx.time,
         shaping=final.cs.shaping,
         qpos_path=rollout.recorded_qpos(path, config),
+        steps_run=jnp.full((batch,), steps_run, jnp.int32),
     )
 
 

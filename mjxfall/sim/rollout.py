@@ -1,8 +1,9 @@
 """The MJX validation tier, pass 1: the no-controller baseline (DESIGN 2, 3.4, 3.9).
 
 ``pass1`` simulates a batch of pushes on the whole-body robot in MJX, from the
-nominal pose at rest, in one jitted ``lax.scan`` of 5 ms steps vmapped over
-environments:
+nominal pose at rest, in one jitted scan of 5 ms steps vmapped over
+environments, run in segments that stop once every environment is finished
+(``mjxfall.sim.segments``):
 
 1. **Push**: a horizontal force (``Push.direction`` rad, ``Push.force`` N)
    on the trunk body through ``xfrc_applied`` during the steps that start
@@ -69,13 +70,17 @@ from mjxfall.kernels.planner import PlannerConfig, RobotState, default_planner_c
 from mjxfall.kernels.push import Push
 from mjxfall.kernels.support import capture_point, support_polygon
 from mjxfall.kernels.triggers import collinearity_residual, fall_trigger
-from mjxfall.sim import mjx_state, outcomes
+from mjxfall.sim import mjx_state, outcomes, segments
 from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
 from mjxfall.sim.pd import joint_pd_torques, torques_to_ctrl
 
 
 # --------------------------------------------------------------------------
 # Configuration
+
+
+#: Default scan segment, steps (0.1 s at 5 ms): the run stops within this of its slowest environment's end.
+SEGMENT_STEPS = 20
 
 
 @_struct.dataclass
@@ -106,6 +111,9 @@ class RolloutConfig:
       record_qpos: also return ``qpos`` every ``record_every`` steps (static;
         the report's filmstrip replays them).
       record_every: steps between recorded ``qpos`` frames (static).
+      segment_steps: the scan runs in segments of this many steps and stops
+        after the first segment that leaves every environment finished
+        (``mjxfall.sim.segments``; static).
     """
 
     planner: PlannerConfig
@@ -123,6 +131,12 @@ class RolloutConfig:
     record_com: bool = _struct.static_field(default=False)
     record_qpos: bool = _struct.static_field(default=False)
     record_every: int = _struct.static_field(default=10)
+    segment_steps: int = _struct.static_field(default=SEGMENT_STEPS)
+
+
+def segment_length(config: RolloutConfig) -> int:
+    """Steps per segment of the rollout scan: ``segment_steps`` clipped to [1, ``n_steps``]."""
+    return max(1, min(int(config.segment_steps), int(config.n_steps)))
 
 
 #: Default hard cap beyond the horizon, s (DESIGN 3.9: at least horizon + 1.5 s).
@@ -153,11 +167,14 @@ def make_rollout_config(
     record_com: bool = False,
     record_qpos: bool = False,
     record_every: int = 10,
+    segment_steps: int = SEGMENT_STEPS,
 ) -> RolloutConfig:
     """A RolloutConfig in user units (s, deg, m) for a model of the given time step (s).
 
     ``horizon`` is the time by which a fall is expected; rollouts run on to
     rest or to the hard cap ``max_time`` (default ``horizon + 1.5`` s).
+    ``segment_steps`` >= ``max_time / timestep`` runs the whole cap as one
+    scan, with no early stop.
     """
     planner = default_planner_config() if planner is None else planner
     max_time = horizon + CAP_BEYOND_HORIZON if max_time is None else max_time
@@ -181,6 +198,7 @@ def make_rollout_config(
         record_com=bool(record_com),
         record_qpos=bool(record_qpos),
         record_every=max(1, int(record_every)),
+        segment_steps=max(1, int(segment_steps)),
     )
 
 
@@ -265,6 +283,9 @@ class Pass1Result:
         ``config.record_com``, else None.
       qpos_path: (B, F, nq) ``qpos`` every ``config.record_every`` steps from
         t = 0 when ``config.record_qpos``, else None.
+      steps_run: (B,) int32, MJX steps the batch simulated (the same in
+        every row): until every environment was finished, rounded up to a
+        segment (``mjxfall.sim.segments``), at most the cap.
     """
 
     fall_triggered: jax.Array
@@ -280,6 +301,7 @@ class Pass1Result:
     final_time: jax.Array
     com_path: Optional[jax.Array]
     qpos_path: Optional[jax.Array] = None
+    steps_run: Optional[jax.Array] = None
 
 
 # --------------------------------------------------------------------------
@@ -424,8 +446,9 @@ def _select(pred, a, b):
     return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
 
 
-def _env_scan(m: mjx.Model, push: Push, objects: jax.Array, carry: _Carry, robot, tables: GeomTables, config: RolloutConfig):
-    """The scan of one environment; returns (final carry, recorded path or None)."""
+def _env_scan(m: mjx.Model, push: Push, objects: jax.Array, carry: _Carry, k0, robot, tables: GeomTables,
+              config: RolloutConfig):
+    """Steps ``k0 ... k0 + segment_steps - 1`` of one environment; returns (carry, recorded path or None)."""
     dt = float(robot.mj_model.opt.timestep)
     floor_z = float(robot.floor_z)
     objects = jnp.asarray(objects, jnp.float32)
@@ -463,7 +486,7 @@ def _env_scan(m: mjx.Model, push: Push, objects: jax.Array, carry: _Carry, robot
         done = c.done | finished
         return _Carry(dx_next, ctl, mon, latched, robot_state, com_at_control, done), _record(config, com, dx0, k)
 
-    return jax.lax.scan(body, carry, jnp.arange(config.n_steps))
+    return jax.lax.scan(body, carry, k0 + jnp.arange(segment_length(config)))
 
 
 def _record(config: RolloutConfig, com, dx0: mjx.Data, k):
@@ -482,11 +505,14 @@ def recorded_qpos(path, config: RolloutConfig):
 
 
 def _run(m, pushes, objects, carry, robot, tables, config):
-    def one(push, objs, c):
-        final, path = _env_scan(m, push, objs, c, robot, tables, config)
-        return final, path
+    """The batch's scan, segment by segment until every environment is finished; (final, path, steps run)."""
 
-    return jax.vmap(one)(pushes, objects, carry)
+    def segment(c, k0):
+        return jax.vmap(lambda push, objs, cc: _env_scan(m, push, objs, cc, k0, robot, tables, config))(
+            pushes, objects, c)
+
+    return segments.run_segments(segment, carry, n_steps=config.n_steps, segment_steps=config.segment_steps,
+                                 all_done=lambda c: jnp.all(c.done))
 
 
 _run_jit = jax.jit(_run, static_argnames=("robot", "tables"))
@@ -571,7 +597,7 @@ def _initial_batch(m: mjx.Model, robot, batch: int, n_objects: int, config: Roll
 _initial_carry_jit = jax.jit(_initial_carry, static_argnames=("robot", "n_objects"))
 
 
-def _result(final: _Carry, path, config: RolloutConfig) -> Pass1Result:
+def _result(final: _Carry, path, config: RolloutConfig, steps_run) -> Pass1Result:
     ctl = final.ctl
     outcome = jax.vmap(outcomes.finish_outcome)(final.mon, final.com_at_control, ctl.control_triggered,
                                                 ctl.fall_triggered)
@@ -589,6 +615,7 @@ def _result(final: _Carry, path, config: RolloutConfig) -> Pass1Result:
         final_time=final.dx.time,
         com_path=None if path is None else path.get("com"),
         qpos_path=recorded_qpos(path, config),
+        steps_run=jnp.full(final.done.shape, steps_run, jnp.int32),
     )
 
 
@@ -617,8 +644,8 @@ def pass1(m: mjx.Model, robot, pushes: Push, objects, config: RolloutConfig, tab
     batch = _batch_size(pushes)
     objects = _broadcast_objects(objects, batch)
     carry = _initial_batch(m, robot, batch, int(objects.shape[1]), config)
-    final, path = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
-    return _result(final, path, config)
+    final, path, steps_run = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
+    return _result(final, path, config, steps_run)
 
 
 def _carry_from_latched(m: mjx.Model, p1: Pass1Result) -> _Carry:
@@ -661,8 +688,8 @@ def pass2_no_action(
     batch = _batch_size(pushes)
     objects = _broadcast_objects(objects, batch)
     carry = _carry_from_latched_jit(m, p1)
-    final, _ = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
-    res = _result(final, None, config)
+    final, _, steps_run = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
+    res = _result(final, None, config, steps_run)
     keep = p1.control_triggered
     return jax.tree.map(
         lambda new, old: jnp.where(keep.reshape(keep.shape + (1,) * (new.ndim - 1)), new, old), res.outcome, p1.outcome

@@ -197,6 +197,7 @@ def _flags_none(p1: Pass1Result, plans: Plan, robot) -> Validation:
         done_executing=jnp.zeros((batch,), bool),
         final_qpos=p1.final_qpos,
         final_time=p1.final_time,
+        steps_run=jnp.zeros((batch,), jnp.int32),
     )
     unavoidable = trig & plans.unavoidable
     ctrl = outcomes.mark_unavoidable(base, unavoidable)

@@ -1,0 +1,85 @@
+"""``segments.run_segments`` against the fixed-length ``lax.scan`` it replaces (a toy rollout, exact).
+
+The toy environment counts up by its own increment until it reaches its
+target, then is finished and frozen, as a rollout is at rest: the segmented
+run must give the fixed-length scan's final carry and records bit for bit,
+and simulate only the steps of the slowest environment rounded up to a
+segment.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxfall.sim.segments import run_segments
+
+N_STEPS = 23  # not a multiple of the segment sizes below
+TARGETS = np.array([3.0, 7.0, 11.5, 0.0])  # env 3 is finished from the start
+INCREMENTS = np.array([1.0, 0.5, 1.0, 1.0])
+
+
+def _step(carry, k):
+    """One step of every env: count while not done; record the value and the step index."""
+    value, done = carry
+    active = ~done
+    value = jnp.where(active, value + INCREMENTS, value)
+    done = done | (value >= TARGETS) | (k >= N_STEPS - 1)
+    return (value, done), {"value": value, "k": jnp.full(value.shape, k)}
+
+
+def _start():
+    return jnp.zeros(len(TARGETS)), jnp.asarray(TARGETS <= 0)
+
+
+def _reference():
+    """The fixed-length scan, records as (B, T)."""
+    final, rec = jax.lax.scan(_step, _start(), jnp.arange(N_STEPS))
+    return final, jax.tree.map(lambda r: r.T, rec)
+
+
+def _segmented(segment_steps, start=None):
+    def segment(carry, k0):
+        final, rec = jax.lax.scan(_step, carry, k0 + jnp.arange(min(segment_steps, N_STEPS)))
+        return final, jax.tree.map(lambda r: r.T, rec)
+
+    return jax.jit(lambda c: run_segments(segment, c, n_steps=N_STEPS, segment_steps=segment_steps,
+                                          all_done=lambda c: jnp.all(c[1])))(_start() if start is None else start)
+
+
+@pytest.mark.parametrize("segment_steps", [1, 4, 5, N_STEPS, 100])
+def test_equals_the_fixed_length_scan(segment_steps):
+    (value, done), rec = _reference()
+    (value_s, done_s), rec_s, steps_run = _segmented(segment_steps)
+    np.testing.assert_array_equal(value_s, value)
+    np.testing.assert_array_equal(done_s, done)
+    np.testing.assert_array_equal(rec_s["value"], rec["value"])
+    # Frozen envs repeat their last value; the step index is not frozen, so the filled tail shows where the
+    # loop stopped: every later frame repeats the last step simulated.
+    size = min(segment_steps, N_STEPS)
+    slowest = int(np.max(np.ceil(TARGETS / INCREMENTS)))  # steps the slowest env needs: 14
+    expected = min(-(-slowest // size) * size, -(-N_STEPS // size) * size)
+    assert int(steps_run) == expected
+    last = min(expected, N_STEPS) - 1
+    np.testing.assert_array_equal(rec_s["k"][0], np.minimum(np.arange(N_STEPS), last))
+
+
+def test_a_batch_finished_from_the_start_runs_one_segment():
+    start = (jnp.zeros(len(TARGETS)), jnp.ones(len(TARGETS), bool))
+    (value, done), rec, steps_run = _segmented(4, start)
+    assert int(steps_run) == 4
+    np.testing.assert_array_equal(value, 0.0)
+    np.testing.assert_array_equal(rec["value"], np.zeros((len(TARGETS), N_STEPS)))
+    assert rec["value"].shape == (len(TARGETS), N_STEPS)
+
+
+def test_without_records():
+    def segment(carry, k0):
+        final, _ = jax.lax.scan(_step, carry, k0 + jnp.arange(5))
+        return final, None
+
+    (value, _), rec, steps_run = run_segments(segment, _start(), n_steps=N_STEPS, segment_steps=5,
+                                              all_done=lambda c: jnp.all(c[1]))
+    assert rec is None
+    np.testing.assert_array_equal(value, _reference()[0][0])
+    assert int(steps_run) == 15
