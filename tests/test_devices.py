@@ -67,6 +67,22 @@ def test_shard_batch_rejects_a_batch_not_divisible_by_the_devices():
         devices.local_devices(len(jax.local_devices()) + 1)
 
 
+def test_rollout_slots_refill_only_large_chunks_on_one_cpu_device():
+    """A quarter of a chunk of >= 64 pushes on one CPU device; side by side (0) for smaller chunks, several devices
+    or an accelerator (a stand-in device object with another platform)."""
+    cpu = jax.local_devices()[0]
+    assert cpu.platform == "cpu"
+    assert devices.rollout_slots(540, [cpu]) == 135
+    assert devices.rollout_slots(64, [cpu]) == 16
+    assert devices.rollout_slots(63, [cpu]) == 0
+    assert devices.rollout_slots(540, [cpu, cpu]) == 0
+
+    class Accelerator:
+        platform = "gpu"
+
+    assert devices.rollout_slots(540, [Accelerator()]) == 0
+
+
 def test_bytes_per_env_is_the_slope_of_xla_memory():
     """(16, 16) float32 in and out per env: at least 2 KiB each, and the slope is exact for a batch-linear program."""
     kernel = jax.jit(jax.vmap(lambda x: jnp.sin(x) @ x.T))

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxfall.sim.segments import run_segments
+from mjxfall.sim.segments import run_refill, run_segments
 
 N_STEPS = 23  # not a multiple of the segment sizes below
 TARGETS = np.array([3.0, 7.0, 11.5, 0.0])  # env 3 is finished from the start
@@ -83,3 +83,76 @@ def test_without_records():
     assert rec is None
     np.testing.assert_array_equal(value, _reference()[0][0])
     assert int(steps_run) == 15
+
+
+# --------------------------------------------------------------------------
+# run_refill: N items through fewer slots
+
+ITEM_TARGETS = np.array([3.0, 7.0, 11.5, 0.0, 2.0, 30.0, 5.0, 0.0, 9.0])  # 3 and 7 finished from the start
+ITEM_INCREMENTS = np.array([1.0, 0.5, 1.0, 1.0, 1.0, 1.0, 2.0, 1.0, 1.0])
+
+
+def _item_step(carry, inputs, k):
+    """One step of every slot on its own item (``inputs``: target, increment); ``k`` (slots,) its step count."""
+    value, done = carry
+    target, increment = inputs
+    value = jnp.where(done, value, value + increment)
+    done = done | (value >= target) | (k >= N_STEPS - 1)
+    return value, done
+
+
+def _item_reference():
+    """Each item alone, the fixed-length scan of N_STEPS."""
+    value = np.zeros(len(ITEM_TARGETS))
+    done = ITEM_TARGETS <= 0
+    for k in range(N_STEPS):
+        value = np.where(done, value, value + ITEM_INCREMENTS)
+        done = done | (value >= ITEM_TARGETS) | (k >= N_STEPS - 1)
+    return value, done
+
+
+def _schedule(slots, size):
+    """Segments the refill takes: slots filled in queue order, a finished slot refilled at its segment's end."""
+    queue = [min(int(np.ceil(t / i)), N_STEPS) for t, i in zip(ITEM_TARGETS, ITEM_INCREMENTS) if t > 0]
+    running = [queue.pop(0) for _ in range(min(slots, len(queue)))]  # steps each slot's item still needs
+    segments = 0
+    while running:
+        segments += 1
+        running = [r - size for r in running]
+        running = [r if r > 0 else queue.pop(0) for r in running if r > 0 or queue]
+    return segments
+
+
+@pytest.mark.parametrize("slots,segment_steps", [(1, 4), (2, 5), (3, 1), (4, 7), (9, 4), (20, 23)])
+def test_refill_gives_every_item_its_own_run(slots, segment_steps):
+    n = len(ITEM_TARGETS)
+    initial = (jnp.zeros(n), jnp.asarray(ITEM_TARGETS <= 0))
+    items = (jnp.asarray(ITEM_TARGETS), jnp.asarray(ITEM_INCREMENTS))
+    size = min(segment_steps, N_STEPS)
+
+    def segment(carry, inputs, k0):
+        def body(c, j):
+            return _item_step(c, inputs, k0 + j), None
+
+        return jax.lax.scan(body, carry, jnp.arange(size))
+
+    run = jax.jit(lambda init, it: run_refill(segment, init, it, slots=slots, n_steps=N_STEPS,
+                                              segment_steps=segment_steps, done=lambda c: c[1]))
+    (value, done), steps_run = run(initial, items)
+    ref_value, ref_done = _item_reference()
+    np.testing.assert_array_equal(value, ref_value)
+    np.testing.assert_array_equal(done, ref_done)
+    assert int(steps_run) == _schedule(min(slots, n), size) * size
+
+
+def test_refill_with_every_item_finished_runs_nothing():
+    n = len(ITEM_TARGETS)
+    initial = (jnp.full(n, 5.0), jnp.ones(n, bool))
+
+    def segment(carry, inputs, k0):
+        return (carry[0] + 1.0, carry[1]), None  # would change the values if it ran
+
+    (value, _), steps_run = run_refill(segment, initial, (jnp.zeros(n),), slots=3, n_steps=N_STEPS,
+                                       segment_steps=4, done=lambda c: c[1])
+    assert int(steps_run) == 0
+    np.testing.assert_array_equal(value, 5.0)

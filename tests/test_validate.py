@@ -379,3 +379,63 @@ def test_a_fall_margin_spares_pushes_the_locked_robot_catches(mx, robot, config)
             assert r.fall_triggered[e] and r.outcome.status[e] == Status.FELL, e
         assert spared.fall_time[e] > edge.fall_time[e], e
         assert spared.outcome.touchdown_time[e] - spared.fall_time[e] > 0.5, e
+
+
+# -------------------------------------------------------------------- refill
+
+
+# Refill against side by side: XLA:CPU's results depend at float32 round-off on the lane an environment takes in
+# the batch (the same four pushes batched with four others end their falls centimetres apart), and refill moves
+# pushes between lanes, so the comparison has tolerances. Measured here (pytest -s prints them): pass 1's CoM at
+# the control trigger 7e-9 m apart, touchdown and hit times equal, directions 0.011 deg, rest 15 ms; pass 2's
+# times equal, directions 0.0003 deg. Tolerances: trigger times 1e-6 s, positions at the control trigger 1e-5 m,
+# event times 10 ms, directions 0.5 deg, statuses and hits equal.
+_TIME_TOL = 0.010  # s
+_POS_TOL = 1e-5  # m, rad (latched state)
+_DIR_TOL = math.radians(0.5)
+
+
+def _outcome_close(a, b, what):
+    np.testing.assert_array_equal(a.status, b.status, err_msg=f"{what} status")
+    np.testing.assert_array_equal(a.hit, b.hit, err_msg=f"{what} hit")
+    np.testing.assert_array_equal(a.hit_object, b.hit_object, err_msg=f"{what} hit_object")
+    for name in ("touchdown_time", "hit_time"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=_TIME_TOL, err_msg=f"{what} {name}")
+    diff = np.abs(np.angle(np.exp(1j * (a.actual_direction - b.actual_direction))))
+    np.testing.assert_array_equal(np.isnan(a.actual_direction), np.isnan(b.actual_direction))
+    assert np.nanmax(diff, initial=0.0) <= _DIR_TOL, f"{what} direction {np.degrees(np.nanmax(diff))} deg"
+    return {name: float(np.nanmax(np.abs(getattr(a, name) - getattr(b, name)), initial=0.0))
+            for name in ("touchdown_time", "hit_time", "end_time")} | {"direction_deg": float(np.degrees(
+                np.nanmax(diff, initial=0.0)))}
+
+
+def test_refill_slots_give_the_side_by_side_results(mx, robot, pushes, objects, config, validation):
+    """Two environments taking the four pushes in turn (``RolloutConfig.slots``, as a CPU sweep runs its chunks:
+    ``sweep.devices.rollout_slots``) give the side-by-side batch's pass 1 and pass 2 (the placement controller; a
+    pass-2 push starts its own controller clock in whichever slot it lands), in no more environment-steps."""
+    refill = config.replace(slots=2)
+    traced = len(_PASS2_TRACES)
+    p1 = jax.tree.map(np.asarray, rollout.pass1(mx, robot, pushes, objects, refill))
+    side = validation.pass1
+    for name in ("fall_triggered", "control_triggered", "steady"):
+        np.testing.assert_array_equal(getattr(p1, name), getattr(side, name), err_msg=name)
+    for name in ("fall_time", "control_time"):
+        np.testing.assert_allclose(getattr(p1, name), getattr(side, name), atol=1e-6, err_msg=name)
+    np.testing.assert_allclose(p1.com_at_control, side.com_at_control, atol=_POS_TOL)
+    np.testing.assert_allclose(p1.latched.qpos, side.latched.qpos, atol=_POS_TOL)
+    d1 = _outcome_close(p1.outcome, side.outcome, "pass 1")
+    p2 = jax.tree.map(np.asarray, P2.pass2(mx, robot, pushes, objects, side, validation.plan, refill))
+    del _PASS2_TRACES[traced:]  # test_pass2_compiled_once counts the side-by-side program only
+    d2 = _outcome_close(p2.outcome, validation.pass2.outcome, "pass 2")
+    np.testing.assert_allclose(p2.motors_off_time, validation.pass2.motors_off_time, atol=_TIME_TOL)
+    print(f"refill vs side by side: pass 1 {d1}, com at control "
+          f"{np.abs(p1.com_at_control - side.com_at_control).max():.2e} m; pass 2 {d2}")
+    print(f"env-steps: pass 1 {2 * p1.steps_run[0]} (refill) vs {B * side.steps_run[0]}, pass 2 "
+          f"{2 * p2.steps_run[0]} vs {B * validation.pass2.steps_run[0]}")
+    assert 2 * p1.steps_run[0] <= B * side.steps_run[0]
+    assert 2 * p2.steps_run[0] <= B * validation.pass2.steps_run[0]
+
+
+def test_refill_refuses_records(mx, robot, pushes, objects, config):
+    with pytest.raises(ValueError, match="slots"):
+        rollout.pass1(mx, robot, pushes, objects, config.replace(slots=2, record_com=True))

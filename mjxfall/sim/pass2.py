@@ -63,7 +63,8 @@ class Pass2Result:
         the control trigger when ``config.record_qpos``, else None.
       steps_run: (B,) int32, MJX steps the batch simulated (the same in
         every row): until every environment was finished, rounded up to a
-        segment (``segments.run_segments``), at most the cap.
+        segment (``segments.run_segments``), at most the cap; with refill
+        (``config.slots``), the steps the slots took side by side.
     """
 
     outcome: Outcome
@@ -175,22 +176,34 @@ def _env_pass2(m, push: Push, objects, carry: _Carry, k0, desired, context, robo
 
 def _pass2_run(m, pushes, objects, latched, eplans, desired, com_at_control, start_done, contexts, robot, tables,
                config, controller):
-    """Pass 2 of the batch, segment by segment until every environment is finished (``segments.run_segments``).
+    """Pass 2 of the batch, segment by segment until every environment is finished (``segments.run_segments``),
+    or through ``rollout.refill_slots`` environments (``segments.run_refill``).
 
     Returns (final carry, Outcome, recorded path or None, steps simulated).
     """
     start = jax.vmap(lambda lat, ep, sd, cx: _env_start(m, lat, ep, sd, cx, robot, controller))
     carry = start(latched, eplans, start_done, contexts)
+    batch = int(start_done.shape[0])
+    slots = rollout.refill_slots(config, batch)
 
-    def segment(c, k0):
-        def one(push, objs, cc, des, cx):
-            return _env_pass2(m, push, objs, cc, k0, des, cx, robot, tables, config, controller)
+    def one(push, objs, des, cx, cc, k0):
+        return _env_pass2(m, push, objs, cc, k0, des, cx, robot, tables, config, controller)
 
-        return jax.vmap(one)(pushes, objects, c, desired, contexts)
+    if slots < batch:
+        def refill_segment(c, inputs, k0):
+            return jax.vmap(one)(*inputs, c, k0)
 
-    final, path, steps_run = segments.run_segments(segment, carry, n_steps=config.n_steps,
-                                                   segment_steps=config.segment_steps,
-                                                   all_done=lambda c: jnp.all(c.done))
+        final, steps_run = segments.run_refill(refill_segment, carry, (pushes, objects, desired, contexts),
+                                               slots=slots, n_steps=config.n_steps,
+                                               segment_steps=config.segment_steps, done=lambda c: c.done)
+        path = None
+    else:
+        def segment(c, k0):
+            return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, None))(pushes, objects, desired, contexts, c, k0)
+
+        final, path, steps_run = segments.run_segments(segment, carry, n_steps=config.n_steps,
+                                                       segment_steps=config.segment_steps,
+                                                       all_done=lambda c: jnp.all(c.done))
     outcome = jax.vmap(lambda mon, com, sd: outcomes.finish_outcome(mon, com, ~sd, jnp.ones((), bool)))(
         final.mon, com_at_control, start_done)
     return final, outcome, path, steps_run

@@ -114,6 +114,10 @@ class RolloutConfig:
       segment_steps: the scan runs in segments of this many steps and stops
         after the first segment that leaves every environment finished
         (``mjxfall.sim.segments``; static).
+      slots: 0 simulates the whole batch side by side; 0 < slots < B runs
+        the B pushes through this many environments, a finished push's
+        environment taking the next one at the end of a segment
+        (``segments.run_refill``; static; no records).
     """
 
     planner: PlannerConfig
@@ -132,6 +136,19 @@ class RolloutConfig:
     record_qpos: bool = _struct.static_field(default=False)
     record_every: int = _struct.static_field(default=10)
     segment_steps: int = _struct.static_field(default=SEGMENT_STEPS)
+    slots: int = _struct.static_field(default=0)
+
+
+def refill_slots(config: RolloutConfig, batch: int) -> int:
+    """The environments a batch of ``batch`` pushes runs through: ``config.slots`` if it is set and smaller, else
+    ``batch`` (all side by side). Raises ValueError for refill with records (a slot holds several pushes)."""
+    slots = int(config.slots)
+    if slots <= 0 or slots >= batch:
+        return batch
+    if config.record_com or config.record_qpos:
+        raise ValueError(f"slots: {slots} < batch {batch} runs pushes one after another in an environment, which "
+                         "records no paths; record_com / record_qpos need slots = 0")
+    return slots
 
 
 def segment_length(config: RolloutConfig) -> int:
@@ -168,13 +185,15 @@ def make_rollout_config(
     record_qpos: bool = False,
     record_every: int = 10,
     segment_steps: int = SEGMENT_STEPS,
+    slots: int = 0,
 ) -> RolloutConfig:
     """A RolloutConfig in user units (s, deg, m) for a model of the given time step (s).
 
     ``horizon`` is the time by which a fall is expected; rollouts run on to
     rest or to the hard cap ``max_time`` (default ``horizon + 1.5`` s).
     ``segment_steps`` >= ``max_time / timestep`` runs the whole cap as one
-    scan, with no early stop.
+    scan, with no early stop; ``slots`` (0: the whole batch) is how many
+    environments a batch runs through side by side (``refill_slots``).
     """
     planner = default_planner_config() if planner is None else planner
     max_time = horizon + CAP_BEYOND_HORIZON if max_time is None else max_time
@@ -199,6 +218,7 @@ def make_rollout_config(
         record_qpos=bool(record_qpos),
         record_every=max(1, int(record_every)),
         segment_steps=max(1, int(segment_steps)),
+        slots=max(0, int(slots)),
     )
 
 
@@ -285,7 +305,8 @@ class Pass1Result:
         t = 0 when ``config.record_qpos``, else None.
       steps_run: (B,) int32, MJX steps the batch simulated (the same in
         every row): until every environment was finished, rounded up to a
-        segment (``mjxfall.sim.segments``), at most the cap.
+        segment (``mjxfall.sim.segments``), at most the cap; with refill
+        (``config.slots``), the steps the slots took side by side.
     """
 
     fall_triggered: jax.Array
@@ -505,11 +526,28 @@ def recorded_qpos(path, config: RolloutConfig):
 
 
 def _run(m, pushes, objects, carry, robot, tables, config):
-    """The batch's scan, segment by segment until every environment is finished; (final, path, steps run)."""
+    """The batch's scan, segment by segment until every environment is finished; (final, path, steps run).
+
+    With ``refill_slots(config, B) < B`` the pushes run through that many environments
+    (``segments.run_refill``); ``steps run`` is then the steps those environments took side by side.
+    """
+    batch = int(carry.done.shape[0])
+    slots = refill_slots(config, batch)
+
+    def one(push, objs, cc, k0):
+        return _env_scan(m, push, objs, cc, k0, robot, tables, config)
+
+    if slots < batch:
+        def refill_segment(c, inputs, k0):
+            return jax.vmap(one)(*inputs, c, k0)
+
+        final, steps_run = segments.run_refill(refill_segment, carry, (pushes, objects), slots=slots,
+                                               n_steps=config.n_steps, segment_steps=config.segment_steps,
+                                               done=lambda c: c.done)
+        return final, None, steps_run
 
     def segment(c, k0):
-        return jax.vmap(lambda push, objs, cc: _env_scan(m, push, objs, cc, k0, robot, tables, config))(
-            pushes, objects, c)
+        return jax.vmap(one, in_axes=(0, 0, 0, None))(pushes, objects, c, k0)
 
     return segments.run_segments(segment, carry, n_steps=config.n_steps, segment_steps=config.segment_steps,
                                  all_done=lambda c: jnp.all(c.done))

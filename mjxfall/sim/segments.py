@@ -70,3 +70,83 @@ def run_segments(
     frame = jnp.minimum(jnp.arange(n_steps), steps_run - 1)
     records = jax.tree.map(lambda r: jnp.take(r, frame, axis=1), records)
     return final, records, steps_run
+
+
+def run_refill(
+    segment: Callable[[Any, Any, jax.Array], tuple[Any, Any]],
+    initial,
+    items,
+    *,
+    slots: int,
+    n_steps: int,
+    segment_steps: int,
+    done: Callable[[Any], jax.Array],
+):
+    """Run N items (pushes) through ``slots`` environments: a slot whose item is finished takes the next one.
+
+    The batch's width stays ``slots`` (one compiled program), but a finished
+    rollout stops costing steps: its slot goes on with a waiting item from
+    the end of the segment it finished in. Each item runs the same steps it
+    would run alone (its own step count from 0, its own cap), so its final
+    carry equals the fixed-length scan's. Items finished from the start are
+    never simulated. No records: a slot holds different items over time.
+
+    Args:
+      segment: ``(carry, slot_items, k0) -> (carry, None)``: steps
+        ``k0 ... k0 + S - 1`` of every slot, with ``carry`` and ``slot_items``
+        (the inputs of each slot's item) of leading axis ``slots`` and
+        ``k0`` (slots,) int32, each slot's step count of its item.
+      initial: every item's carry before its step 0, leading axis N.
+      items: pytree of the items' inputs, leading axis N.
+      slots: environments simulated side by side (static, clipped to [1, N]).
+      n_steps: the hard cap of one item, steps (static).
+      segment_steps: S, steps per segment (static; clipped to [1, n_steps]).
+      done: carry -> bool (leading axis), the item is finished.
+
+    Returns:
+      (final carries, leading axis N; steps_run, int32 scalar: segments
+      simulated x S, the steps the ``slots`` environments took side by side).
+    """
+    n_items = int(jax.tree.leaves(initial)[0].shape[0])
+    width = max(1, min(int(slots), n_items))
+    size = max(1, min(int(segment_steps), int(n_steps)))
+    most_segments = n_items * -(-int(n_steps) // size)  # every item alone, one after the other: a bound
+    idle_item = n_items  # the index of "no item": out of range, so a write to it is dropped
+
+    waiting = done(initial)
+    queue = jnp.argsort(waiting, stable=True).astype(jnp.int32)  # the items to simulate first, in order
+    n_queued = jnp.sum(~waiting).astype(jnp.int32)
+
+    def take(tree, index):
+        return jax.tree.map(lambda x: x[jnp.clip(index, 0, n_items - 1)], tree)
+
+    first = jnp.arange(width, dtype=jnp.int32)
+    slot_item = jnp.where(first < n_queued, queue[jnp.clip(first, 0, n_items - 1)], idle_item)
+    carry = take(initial, slot_item)
+    state = (jnp.zeros((), jnp.int32), carry, slot_item, jnp.zeros((width,), jnp.int32),
+             jnp.minimum(width, n_queued), initial)
+
+    def cond(s):
+        i, _, slot_item, _, _, _ = s
+        return (i < most_segments) & jnp.any(slot_item != idle_item)
+
+    def body(s):
+        i, carry, slot_item, k0, next_item, finals = s
+        carry, _ = segment(carry, take(items, slot_item), k0)
+        k0 = k0 + size
+        finished = done(carry) & (slot_item != idle_item)
+        finals = jax.tree.map(lambda f, c: f.at[jnp.where(finished, slot_item, idle_item)].set(c, mode="drop"),
+                              finals, carry)
+        rank = jnp.cumsum(finished.astype(jnp.int32)) - 1
+        position = next_item + rank
+        refill = finished & (position < n_queued)
+        new_item = jnp.where(refill, queue[jnp.clip(position, 0, n_items - 1)],
+                             jnp.where(finished, idle_item, slot_item))
+        fresh = take(initial, new_item)
+        carry = jax.tree.map(lambda a, b: jnp.where(refill.reshape(refill.shape + (1,) * (a.ndim - 1)), a, b),
+                             fresh, carry)
+        k0 = jnp.where(refill, 0, k0)
+        return i + 1, carry, new_item, k0, next_item + jnp.sum(refill).astype(jnp.int32), finals
+
+    i, _, _, _, _, finals = jax.lax.while_loop(cond, body, state)
+    return finals, i * size

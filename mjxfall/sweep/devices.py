@@ -44,6 +44,30 @@ def chunk_multiple(devices: Optional[Sequence] = None) -> int:
     return len(local_devices() if devices is None else devices)
 
 
+#: On one CPU device, a chunk's rollouts run through this share of its size in environments (``rollout_slots``).
+CPU_SLOT_SHARE = 0.25
+#: Chunks smaller than this run side by side whatever the device.
+MIN_REFILL_BATCH = 64
+
+
+def rollout_slots(batch: int, devices: Optional[Sequence] = None) -> int:
+    """``RolloutConfig.slots`` for a chunk of ``batch`` pushes on ``devices`` (default: all local devices).
+
+    A CPU's cost is proportional to the environments it steps, so on one CPU
+    device a chunk of at least ``MIN_REFILL_BATCH`` pushes runs through a
+    quarter as many environments, each taking the next push once its own is
+    finished (``mjxfall.sim.segments.run_refill``): on the paper grid that
+    steps 59 % (pass 1) and 40 % (pass 2) of the environment-steps of a batch
+    side by side. An accelerator steps a batch below its saturation in the
+    same time as fewer environments, so there (and over several devices,
+    whose shards would exchange pushes) the batch runs side by side: 0.
+    """
+    devices = local_devices() if devices is None else list(devices)
+    if len(devices) != 1 or devices[0].platform != "cpu" or batch < MIN_REFILL_BATCH:
+        return 0
+    return max(1, int(round(batch * CPU_SLOT_SHARE)))
+
+
 def batch_sharding(devices: Sequence) -> NamedSharding:
     """Leading axis split over ``devices``, every other axis replicated."""
     mesh = Mesh(np.asarray(devices), (BATCH_AXIS,))

@@ -34,7 +34,7 @@ import pandas as pd
 from mjxfall.kernels.push import plan_push
 from mjxfall.sim.outcomes import STATUS_LABELS
 from mjxfall.sweep.config import ConfigError, ResolvedSweep, model_spec_path
-from mjxfall.sweep.devices import enable_compilation_cache, shard_batch
+from mjxfall.sweep.devices import enable_compilation_cache, rollout_slots, shard_batch
 from mjxfall.sweep.grid import Shard, first_push_id, push_grid
 from mjxfall.sweep.plan_tier import STRATEGY_LABELS as LABELS
 from mjxfall.sweep.plan_tier import plan_tier_columns, planner_columns
@@ -138,7 +138,10 @@ def context(config: ResolvedSweep, model: int, scene: int) -> _Context:
 
 
 def rollout_config(config: ResolvedSweep, robot, planner, **record):
-    """The RolloutConfig of a resolved sweep's ``[rollout]`` table for one robot and planner variant."""
+    """The RolloutConfig of a resolved sweep's ``[rollout]`` table for one robot and planner variant.
+
+    Its ``slots`` are ``devices.rollout_slots`` of the chunk (no refill where ``record`` asks for paths).
+    """
     from mjxfall.sim.rollout import make_rollout_config
 
     r = config.rollout
@@ -152,6 +155,7 @@ def rollout_config(config: ResolvedSweep, robot, planner, **record):
         standing_band=r.standing_band,
         max_inclination_deg=r.max_inclination_deg,
         planner=planner,
+        slots=0 if record else rollout_slots(config.chunk_size),
         **record,
     )
 
