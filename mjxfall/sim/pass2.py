@@ -30,7 +30,7 @@ from mjxfall.kernels.push import Push
 from mjxfall.kernels.robot_params import RobotParams
 from mjxfall.sim import controller as ctl
 from mjxfall.sim import execution as ex
-from mjxfall.sim import mjx_state, outcomes, rollout, segments
+from mjxfall.sim import mjx_state, outcomes, program_memory, rollout, segments
 from mjxfall.sim import shaping as sh
 from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
 from mjxfall.sim.rollout import Pass1Result, RolloutConfig
@@ -286,6 +286,7 @@ def pass2(
       Pass2Result (batch axis B). Compiled once per (robot, B, N, static
       config, shaper); a Plan and an ExecutionPlan share the compiled program.
     """
+    program_memory.release_if_crowded()
     tables = outcomes.geom_tables(robot) if tables is None else tables
     controller = ctl.controller_for("placement", robot) if controller is None else controller
     batch = rollout._batch_size(pushes)

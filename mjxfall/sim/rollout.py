@@ -70,7 +70,7 @@ from mjxfall.kernels.planner import PlannerConfig, RobotState, default_planner_c
 from mjxfall.kernels.push import Push
 from mjxfall.kernels.support import capture_point, support_polygon
 from mjxfall.kernels.triggers import collinearity_residual, fall_trigger
-from mjxfall.sim import mjx_state, outcomes, segments
+from mjxfall.sim import mjx_state, outcomes, program_memory, segments
 from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
 from mjxfall.sim.pd import joint_pd_torques, torques_to_ctrl
 
@@ -678,6 +678,7 @@ def pass1(m: mjx.Model, robot, pushes: Push, objects, config: RolloutConfig, tab
       Pass1Result with a leading batch axis B. One compiled program per
       (robot, B, N, static config); the run is a single jitted scan.
     """
+    program_memory.release_if_crowded()
     tables = outcomes.geom_tables(robot) if tables is None else tables
     batch = _batch_size(pushes)
     objects = _broadcast_objects(objects, batch)

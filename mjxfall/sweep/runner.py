@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from mjxfall.kernels.push import plan_push
+from mjxfall.sim import program_memory
 from mjxfall.sim.outcomes import STATUS_LABELS
 from mjxfall.sweep.config import ConfigError, ResolvedSweep, model_spec_path
 from mjxfall.sweep.devices import enable_compilation_cache, rollout_slots, shard_batch
@@ -310,6 +311,7 @@ def compute_shard(config: ResolvedSweep, shard: Shard,
     progress, :mod:`mjxfall.sweep.watchdog`).
     """
     on_stage = on_stage or (lambda stage: None)
+    program_memory.release_if_crowded()
     ctx = context(config, shard.model, shard.scene)
     grid = push_grid(config, shard.model)
     size = config.chunk_size
