@@ -5,7 +5,8 @@
 controller (``mjxfall.sim.controller.control``: foot placement, optional
 inertia shaping, motors off past the maximum inclination) in one jitted
 scan of MJX steps vmapped over environments (``segments.run_segments``: it
-stops once every environment is finished), with the monitor of
+stops once every environment is finished; ``segments.run_refill`` with
+``config.slots``), with the monitor of
 pass 1 (``outcomes.monitor_step``) continued from ``latched.monitor``: the
 rollout runs on to rest or the cap, hits checked every step.
 
@@ -311,7 +312,7 @@ def pass2(
     args = _strong((pushes, objects, p1.latched, _f32_plan(eplans), desired, jnp.asarray(p1.com_at_control),
                     ~executed, contexts))
     final, outcome, path, steps_run = _pass2_jit(mjx_model, *args, robot=robot, tables=tables, config=config,
-                                      controller=_strong(controller))
+                                                 controller=_strong(controller))
     outcome = jax.tree.map(
         lambda new, old: jnp.where(executed.reshape(executed.shape + (1,) * (new.ndim - 1)), new, old), outcome,
         p1.outcome,
