@@ -184,27 +184,14 @@ def _pass2_run(m, pushes, objects, latched, eplans, desired, com_at_control, sta
     """
     start = jax.vmap(lambda lat, ep, sd, cx: _env_start(m, lat, ep, sd, cx, robot, controller))
     carry = start(latched, eplans, start_done, contexts)
-    batch = int(start_done.shape[0])
-    slots = rollout.refill_slots(config, batch)
+    slots = rollout.refill_slots(config, int(start_done.shape[0]))
 
     def one(push, objs, des, cx, cc, k0):
         return _env_pass2(m, push, objs, cc, k0, des, cx, robot, tables, config, controller)
 
-    if slots < batch:
-        def refill_segment(c, inputs, k0):
-            return jax.vmap(one)(*inputs, c, k0)
-
-        final, steps_run = segments.run_refill(refill_segment, carry, (pushes, objects, desired, contexts),
-                                               slots=slots, n_steps=config.n_steps,
-                                               segment_steps=config.segment_steps, done=lambda c: c.done)
-        path = None
-    else:
-        def segment(c, k0):
-            return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, None))(pushes, objects, desired, contexts, c, k0)
-
-        final, path, steps_run = segments.run_segments(segment, carry, n_steps=config.n_steps,
-                                                       segment_steps=config.segment_steps,
-                                                       all_done=lambda c: jnp.all(c.done))
+    final, path, steps_run = segments.run_batch(one, carry, (pushes, objects, desired, contexts), slots=slots,
+                                                n_steps=config.n_steps, segment_steps=config.segment_steps,
+                                                done=lambda c: c.done)
     outcome = jax.vmap(lambda mon, com, sd: outcomes.finish_outcome(mon, com, ~sd, jnp.ones((), bool)))(
         final.mon, com_at_control, start_done)
     return final, outcome, path, steps_run

@@ -531,26 +531,12 @@ def _run(m, pushes, objects, carry, robot, tables, config):
     With ``refill_slots(config, B) < B`` the pushes run through that many environments
     (``segments.run_refill``); ``steps run`` is then the steps those environments took side by side.
     """
-    batch = int(carry.done.shape[0])
-    slots = refill_slots(config, batch)
 
     def one(push, objs, cc, k0):
         return _env_scan(m, push, objs, cc, k0, robot, tables, config)
 
-    if slots < batch:
-        def refill_segment(c, inputs, k0):
-            return jax.vmap(one)(*inputs, c, k0)
-
-        final, steps_run = segments.run_refill(refill_segment, carry, (pushes, objects), slots=slots,
-                                               n_steps=config.n_steps, segment_steps=config.segment_steps,
-                                               done=lambda c: c.done)
-        return final, None, steps_run
-
-    def segment(c, k0):
-        return jax.vmap(one, in_axes=(0, 0, 0, None))(pushes, objects, c, k0)
-
-    return segments.run_segments(segment, carry, n_steps=config.n_steps, segment_steps=config.segment_steps,
-                                 all_done=lambda c: jnp.all(c.done))
+    return segments.run_batch(one, carry, (pushes, objects), slots=refill_slots(config, int(carry.done.shape[0])),
+                              n_steps=config.n_steps, segment_steps=config.segment_steps, done=lambda c: c.done)
 
 
 _run_jit = jax.jit(_run, static_argnames=("robot", "tables"))

@@ -150,3 +150,39 @@ def run_refill(
 
     i, _, _, _, _, finals = jax.lax.while_loop(cond, body, state)
     return finals, i * size
+
+
+def run_batch(
+    one: Callable[..., tuple[Any, Any]],
+    carry,
+    inputs: tuple,
+    *,
+    slots: int,
+    n_steps: int,
+    segment_steps: int,
+    done: Callable[[Any], jax.Array],
+):
+    """A batch's rollout: side by side (``run_segments``) or, with ``slots`` < B, through refill (``run_refill``).
+
+    Args:
+      one: ``(*inputs_of_one, carry_of_one, k0) -> (carry, out)``: S steps
+        of one environment from its step ``k0`` (a ``lax.scan``).
+      carry: the batch's carries, leading axis B. inputs: a tuple of
+        pytrees of the environments' inputs, leading axis B.
+      slots: environments side by side (B or more: the whole batch).
+      n_steps, segment_steps: as ``run_segments``. done: carry -> (B,) bool.
+
+    Returns:
+      (final carry, records or None (none with refill), steps_run).
+    """
+    batch = int(done(carry).shape[0])
+    if slots < batch:
+        final, steps_run = run_refill(lambda c, ins, k0: jax.vmap(one)(*ins, c, k0), carry, inputs, slots=slots,
+                                      n_steps=n_steps, segment_steps=segment_steps, done=done)
+        return final, None, steps_run
+
+    def segment(c, k0):
+        return jax.vmap(one, in_axes=(0,) * (len(inputs) + 1) + (None,))(*inputs, c, k0)
+
+    return run_segments(segment, carry, n_steps=n_steps, segment_steps=segment_steps,
+                        all_done=lambda c: jnp.all(done(c)))
