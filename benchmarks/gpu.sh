@@ -8,7 +8,7 @@ set -uo pipefail
 out=${OUT:-benchmarks/results/gpu}
 mkdir -p "$out"
 parts=("$@")
-[ ${#parts[@]} -eq 0 ] && parts=(planner sweep validate profile)
+[ ${#parts[@]} -eq 0 ] && parts=(planner sweep split validate profile)
 mjxfall() { python -c 'import sys; from mjxfall.cli import main; sys.exit(main(sys.argv[1:]))' "$@"; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
 
@@ -52,13 +52,21 @@ target.write_text(json.dumps(records, indent=2))
 print(json.dumps(record))
 PY
     done ;;
+  split)
+    # benchmarks/sweep_10k.toml's chunk stage by stage: a cold-cache process, then a warm-cache one.
+    cache=$PWD/.cache/jax-split-10k
+    rm -rf "$cache" "$out/sweep-split-gpu.json"
+    for run in cold warm; do
+      python -m benchmarks.sweep_split benchmarks/sweep_10k.toml --cache-dir "$cache" --label $run \
+        --out "$out/sweep-split-gpu.json"
+    done ;;
   validate)
-    python -m benchmarks.validate --batch 8192 16384 --c-max-batch 8192 \
+    python -m benchmarks.validate --batch ${VALIDATE_BATCHES:-8192 16384} --c-max-batch 8192 \
       --cache-dir .cache/jax-bench --time-budget-s "${VALIDATE_BUDGET_S:-420}" \
       --out "$out/validate-gpu.json" ;;
   profile)
     # Where the bare step's time goes: model variants (fewer pairs, fewer iterations, no contact) vs C.
     python -m benchmarks.contact_profile --batch 8192 --out "$out/contact-profile-gpu.json" ;;
-  *) echo "unknown part: $part (planner, sweep, validate, profile)" >&2; exit 2 ;;
+  *) echo "unknown part: $part (planner, sweep, split, validate, profile)" >&2; exit 2 ;;
   esac
 done
