@@ -141,7 +141,8 @@ def test_rerun_gives_identical_data(plan_dataset, plan_config, workdir):
 
 #: ``load_sweep(path, tier).sha256`` of the bundled sweeps (the typed config module reproduced the untyped
 #: one's JSON byte for byte; recorded again when the rest test became a displacement test, when the full
-#: controller became the default, and when the ASIMO-like spec gained its single-support figures): datasets resume
+#: controller became the default, when the ASIMO-like spec gained its single-support figures, and when
+#: benchmarks/sweep_10k.toml took the default controller): datasets resume
 #: only while these hold, so they change only on purpose, with the config schema or the model files.
 BUNDLED_SHA256 = {
     ("sweeps/quick.toml", None): "3628cca3ed56dec006edbedcd7c63ddf91ae9b5718bd9db0306f2a13600ad8b5",
@@ -150,9 +151,9 @@ BUNDLED_SHA256 = {
     ("sweeps/paper_scene.toml", None): "3ed8ee3adaed467158317c738f2fd2aa13090ec3415894cd29634a75a98d9213",
     ("sweeps/paper_scene.toml", 'plan'): "dd177ca50ab67559332d07985ae34ecd5505cbeb5f4429b08cca244a2ce612e8",
     ("sweeps/paper_scene.toml", 'oracle'): "595677a524cb254d8ad0065b1deac71c5395d7e76dcd1fb6692f2f4537bc85a0",
-    ("benchmarks/sweep_10k.toml", None): "d44432244cae1ddbee87fc64fd64b379a1bca46a9c1d0d37bd510aa5e3021a9f",
-    ("benchmarks/sweep_10k.toml", 'plan'): "fbcd4685737a55d301446c10b0e1dd6d0a82999fad3775f188f88f8fcd3a3498",
-    ("benchmarks/sweep_10k.toml", 'oracle'): "781478c9e87da653f65c841d3a3dfd1de7b3b9dd222e73fcd4c7009100898c62",
+    ("benchmarks/sweep_10k.toml", None): "ac1f71c850697e6a964956208cab70089631dcc66f7b78cec0f36d81356204ad",
+    ("benchmarks/sweep_10k.toml", 'plan'): "5ead081bf4a49634a4301ea93f9479f90309307109a1313283b649295a1d6ad8",
+    ("benchmarks/sweep_10k.toml", 'oracle'): "78390462e17d9427ec02bb101912fe0c5e0db1f64677d55cc9c4032e0fc2c1b7",
 }
 
 
