@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxfall.sim.segments import run_refill, run_segments
+from mjxfall.sim.segments import run_batch, run_refill, run_segments
 
 N_STEPS = 23  # not a multiple of the segment sizes below
 TARGETS = np.array([3.0, 7.0, 11.5, 0.0])  # env 3 is finished from the start
@@ -156,3 +156,45 @@ def test_refill_with_every_item_finished_runs_nothing():
                                        segment_steps=4, done=lambda c: c[1])
     assert int(steps_run) == 0
     np.testing.assert_array_equal(value, 5.0)
+
+
+# --------------------------------------------------------------------------
+# run_batch: one environment's step, scanned over the vmapped batch
+
+
+def _env_step(inputs, carry, k):
+    """One step of one env (the batch form of ``_item_step``), with a record of its value and step count."""
+    target, increment = inputs
+    value, done = carry
+    value = jnp.where(done, value, value + increment)
+    done = done | (value >= target) | (k >= N_STEPS - 1)
+    return (value, done), {"value": value, "k": k}
+
+
+@pytest.mark.parametrize("slots", [0, 3])
+def test_run_batch_traces_the_step_once_and_gives_each_env_its_own_run(slots):
+    n = len(ITEM_TARGETS)
+    initial = (jnp.zeros(n), jnp.asarray(ITEM_TARGETS <= 0))
+    items = (jnp.asarray(ITEM_TARGETS), jnp.asarray(ITEM_INCREMENTS))
+    traces = []
+
+    def step(inputs, carry, k):
+        traces.append(1)  # a Python side effect: runs once per trace of the step
+        out = _env_step(inputs, carry, k)
+        return out if slots == 0 else (out[0], None)
+
+    run = jax.jit(lambda init, it: run_batch(step, init, (it,), slots=slots or n, n_steps=N_STEPS, segment_steps=4,
+                                             done=lambda c: c[1]))
+    (value, done), rec, steps_run = run(initial, items)
+    assert len(traces) == 1  # the records' shape probe and the loop share one trace
+    ref_value, ref_done = _item_reference()
+    np.testing.assert_array_equal(value, ref_value)
+    np.testing.assert_array_equal(done, ref_done)
+    if slots:
+        assert rec is None and int(steps_run) == _schedule(slots, 4) * 4
+        return
+    slowest = max(min(int(np.ceil(t / i)), N_STEPS) for t, i in zip(ITEM_TARGETS, ITEM_INCREMENTS))
+    assert int(steps_run) == -(-slowest // 4) * 4
+    assert rec["value"].shape == (n, N_STEPS)
+    np.testing.assert_array_equal(rec["value"][:, -1], ref_value)  # the filled tail repeats the last frame
+    np.testing.assert_array_equal(rec["k"][0], np.minimum(np.arange(N_STEPS), int(steps_run) - 1))

@@ -121,58 +121,54 @@ def _env_start(m, latched, eplan: ex.ExecutionPlan, start_done, context, robot, 
     )
 
 
-def _env_pass2(m, push: Push, objects, carry: _Carry, k0, desired, context, robot, tables: GeomTables,
+def _env_pass2(m, push: Push, objects, c: _Carry, k, desired, context, robot, tables: GeomTables,
                config: RolloutConfig, controller: ctl.Controller):
-    """Steps ``k0 ... k0 + segment_steps - 1`` of pass 2 of one environment; returns (carry, recorded path)."""
+    """Step ``k`` (since the control trigger) of pass 2 of one environment; returns (carry, its record or None)."""
     dt = float(robot.mj_model.opt.timestep)
     floor_z = float(robot.floor_z)
     objects = jnp.asarray(objects, jnp.float32)
-    dtype = carry.dx.qpos.dtype
+    dtype = c.dx.qpos.dtype
+    dx0 = c.dx
+    t = dx0.time
+    t_exec = k.astype(dtype) * dt  # = t - t0 while active (frozen envs are masked)
 
-    def body(c: _Carry, k):
-        dx0 = c.dx
-        t = dx0.time
-        t_exec = k.astype(dtype) * dt  # = t - t0 while active (frozen envs are masked)
+    def step_control(dk):
+        ctrl, cs_new = ctl.control(m, dk, c.cs, t_exec, desired, context, robot, config, controller, dt)
+        return ctrl, rollout.push_wrench(dk, robot, push, floor_z, dt), (cs_new, ctrl, dk)
 
-        def step_control(dk):
-            ctrl, cs_new = ctl.control(m, dk, c.cs, t_exec, desired, context, robot, config, controller, dt)
-            return ctrl, rollout.push_wrench(dk, robot, push, floor_z, dt), (cs_new, ctrl, dk)
+    dx1, (cs_new, ctrl, dk) = rollout.controlled_step(m, dx0, step_control)
+    active = ~c.done
+    mon, advance, finished = outcomes.monitor_step(m, dk, dx1, c.mon, active, robot, tables, objects, config,
+                                                   push.duration)
 
-        dx1, (cs_new, ctrl, dk) = rollout.controlled_step(m, dx0, step_control)
-        active = ~c.done
-        mon, advance, finished = outcomes.monitor_step(m, dk, dx1, c.mon, active, robot, tables, objects, config,
-                                                       push.duration)
+    # Execution records (of the state the controller saw, time t = t0 + t_exec).
+    es = c.cs.execution
+    centres, _ = mjx_state.sole_frames(dk, robot)
+    swing_c = centres[es.swing]
+    stance_c = centres[1 - es.swing]
+    in_exec = active & (t_exec <= es.t_end + 0.5 * dt)
+    swing_max = jnp.where(in_exec, jnp.maximum(c.swing_max, swing_c[2] - floor_z), c.swing_max)
+    at_end = active & (jnp.abs(t_exec - es.t_end) < 0.5 * dt)
+    landing = jnp.where(at_end, swing_c, c.landing)
+    drift = jnp.where(at_end, jnp.linalg.norm(stance_c[:2] - es.stance_start[:2]), c.drift)
+    off = cs_new.motors_off
+    off_now = active & off & ~c.cs.motors_off
+    motors_off_time = jnp.where(off_now, t, c.motors_off_time)
+    max_ctrl_off = jnp.where(active & off, jnp.maximum(c.max_ctrl_off, jnp.max(jnp.abs(ctrl))), c.max_ctrl_off)
 
-        # Execution records (of the state the controller saw, time t = t0 + t_exec).
-        es = c.cs.execution
-        centres, _ = mjx_state.sole_frames(dk, robot)
-        swing_c = centres[es.swing]
-        stance_c = centres[1 - es.swing]
-        in_exec = active & (t_exec <= es.t_end + 0.5 * dt)
-        swing_max = jnp.where(in_exec, jnp.maximum(c.swing_max, swing_c[2] - floor_z), c.swing_max)
-        at_end = active & (jnp.abs(t_exec - es.t_end) < 0.5 * dt)
-        landing = jnp.where(at_end, swing_c, c.landing)
-        drift = jnp.where(at_end, jnp.linalg.norm(stance_c[:2] - es.stance_start[:2]), c.drift)
-        off = cs_new.motors_off
-        off_now = active & off & ~c.cs.motors_off
-        motors_off_time = jnp.where(off_now, t, c.motors_off_time)
-        max_ctrl_off = jnp.where(active & off, jnp.maximum(c.max_ctrl_off, jnp.max(jnp.abs(ctrl))), c.max_ctrl_off)
-
-        new = _Carry(
-            dx=rollout._keep_state(advance, dx1, dx0),
-            cs=rollout._select(active, cs_new, c.cs),
-            mon=mon,
-            done=c.done | finished,
-            motors_off_time=motors_off_time,
-            max_ctrl_off=max_ctrl_off,
-            swing_max=swing_max,
-            landing=landing,
-            drift=drift,
-            reached_end=c.reached_end | at_end,
-        )
-        return new, rollout._record(config, None, dx0, k)
-
-    return jax.lax.scan(body, carry, k0 + jnp.arange(rollout.segment_length(config)))
+    new = _Carry(
+        dx=rollout._keep_state(advance, dx1, dx0),
+        cs=rollout._select(active, cs_new, c.cs),
+        mon=mon,
+        done=c.done | finished,
+        motors_off_time=motors_off_time,
+        max_ctrl_off=max_ctrl_off,
+        swing_max=swing_max,
+        landing=landing,
+        drift=drift,
+        reached_end=c.reached_end | at_end,
+    )
+    return new, rollout._record(config, None, dx0, k)
 
 
 def _pass2_run(m, pushes, objects, latched, eplans, desired, com_at_control, start_done, contexts, robot, tables,
@@ -186,10 +182,10 @@ def _pass2_run(m, pushes, objects, latched, eplans, desired, com_at_control, sta
     carry = start(latched, eplans, start_done, contexts)
     slots = rollout.refill_slots(config, int(start_done.shape[0]))
 
-    def one(push, objs, des, cx, cc, k0):
-        return _env_pass2(m, push, objs, cc, k0, des, cx, robot, tables, config, controller)
+    def step(push, objs, des, cx, cc, k):
+        return _env_pass2(m, push, objs, cc, k, des, cx, robot, tables, config, controller)
 
-    final, path, steps_run = segments.run_batch(one, carry, (pushes, objects, desired, contexts), slots=slots,
+    final, path, steps_run = segments.run_batch(step, carry, (pushes, objects, desired, contexts), slots=slots,
                                                 n_steps=config.n_steps, segment_steps=config.segment_steps,
                                                 done=lambda c: c.done)
     outcome = jax.vmap(lambda mon, com, sd: outcomes.finish_outcome(mon, com, ~sd, jnp.ones((), bool)))(

@@ -467,47 +467,43 @@ def _select(pred, a, b):
     return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
 
 
-def _env_scan(m: mjx.Model, push: Push, objects: jax.Array, carry: _Carry, k0, robot, tables: GeomTables,
+def _env_step(m: mjx.Model, push: Push, objects: jax.Array, c: _Carry, k, robot, tables: GeomTables,
               config: RolloutConfig):
-    """Steps ``k0 ... k0 + segment_steps - 1`` of one environment; returns (carry, recorded path or None)."""
+    """Step ``k`` of one environment; returns (carry, this step's record or None)."""
     dt = float(robot.mj_model.opt.timestep)
     floor_z = float(robot.floor_z)
     objects = jnp.asarray(objects, jnp.float32)
     settle_from = push.duration
+    dx0 = c.dx
+    t = dx0.time
 
-    def body(c: _Carry, k):
-        dx0 = c.dx
-        t = dx0.time
+    def control(dk):
+        ctl, ctrl, fired, com, state = _controller(dk, c.ctl, robot, config, dt)
+        return ctrl, push_wrench(dk, robot, push, floor_z, dt), (ctl, fired, com, state, dk)
 
-        def control(dk):
-            ctl, ctrl, fired, com, state = _controller(dk, c.ctl, robot, config, dt)
-            return ctrl, push_wrench(dk, robot, push, floor_z, dt), (ctl, fired, com, state, dk)
+    dx1, (ctl, fired, com, state, dk) = controlled_step(m, dx0, control)
+    active = ~c.done
+    # Monitor: the state the controller saw (dk's kinematics, time t).
+    mon, advance, finished = outcomes.monitor_step(m, dk, dx1, c.mon, active, robot, tables, objects, config,
+                                                   settle_from)
 
-        dx1, (ctl, fired, com, state, dk) = controlled_step(m, dx0, control)
-        active = ~c.done
-        # Monitor: the state the controller saw (dk's kinematics, time t).
-        mon, advance, finished = outcomes.monitor_step(m, dk, dx1, c.mon, active, robot, tables, objects, config,
-                                                       settle_from)
+    # Latch at the control trigger: the state before this step.
+    latch_now = active & fired
+    latched = _select(
+        latch_now,
+        Latched(
+            qpos=dx0.qpos, qvel=dx0.qvel, act=dx0.act, qacc_warmstart=dx0.qacc_warmstart, time=t,
+            controller=ctl, monitor=c.mon,
+        ),
+        c.latched,
+    )
+    robot_state = _select(latch_now, state, c.robot_state)
+    com_at_control = jnp.where(latch_now, com, c.com_at_control)
 
-        # Latch at the control trigger: the state before this step.
-        latch_now = active & fired
-        latched = _select(
-            latch_now,
-            Latched(
-                qpos=dx0.qpos, qvel=dx0.qvel, act=dx0.act, qacc_warmstart=dx0.qacc_warmstart, time=t,
-                controller=ctl, monitor=c.mon,
-            ),
-            c.latched,
-        )
-        robot_state = _select(latch_now, state, c.robot_state)
-        com_at_control = jnp.where(latch_now, com, c.com_at_control)
-
-        dx_next = _keep_state(advance, dx1, dx0)  # a diverged environment keeps its last finite state
-        ctl = _select(active, ctl, c.ctl)
-        done = c.done | finished
-        return _Carry(dx_next, ctl, mon, latched, robot_state, com_at_control, done), _record(config, com, dx0, k)
-
-    return jax.lax.scan(body, carry, k0 + jnp.arange(segment_length(config)))
+    dx_next = _keep_state(advance, dx1, dx0)  # a diverged environment keeps its last finite state
+    ctl = _select(active, ctl, c.ctl)
+    done = c.done | finished
+    return _Carry(dx_next, ctl, mon, latched, robot_state, com_at_control, done), _record(config, com, dx0, k)
 
 
 def _record(config: RolloutConfig, com, dx0: mjx.Data, k):
@@ -532,10 +528,10 @@ def _run(m, pushes, objects, carry, robot, tables, config):
     (``segments.run_refill``); ``steps run`` is then the steps those environments took side by side.
     """
 
-    def one(push, objs, cc, k0):
-        return _env_scan(m, push, objs, cc, k0, robot, tables, config)
+    def step(push, objs, cc, k):
+        return _env_step(m, push, objs, cc, k, robot, tables, config)
 
-    return segments.run_batch(one, carry, (pushes, objects), slots=refill_slots(config, int(carry.done.shape[0])),
+    return segments.run_batch(step, carry, (pushes, objects), slots=refill_slots(config, int(carry.done.shape[0])),
                               n_steps=config.n_steps, segment_steps=config.segment_steps, done=lambda c: c.done)
 
 

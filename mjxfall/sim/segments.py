@@ -51,6 +51,9 @@ def run_segments(
     """
     size = max(1, min(int(segment_steps), int(n_steps)))
     n_segments = -(-int(n_steps) // size)
+    # Under jit the shape probe and the loop body share one trace of the segment (tracing an MJX
+    # step with its controller takes seconds: traced twice, it doubled every pass's start-up).
+    segment = jax.jit(segment)
     out_shape = jax.eval_shape(segment, carry, jnp.zeros((), jnp.int32))[1]
     records = jax.tree.map(lambda s: jnp.zeros((s.shape[0], n_segments * size) + s.shape[2:], s.dtype), out_shape)
 
@@ -153,7 +156,7 @@ def run_refill(
 
 
 def run_batch(
-    one: Callable[..., tuple[Any, Any]],
+    step: Callable[..., tuple[Any, Any]],
     carry,
     inputs: tuple,
     *,
@@ -164,25 +167,38 @@ def run_batch(
 ):
     """A batch's rollout: side by side (``run_segments``) or, with ``slots`` < B, through refill (``run_refill``).
 
+    A segment is a ``lax.scan`` over a vmapped step, not a vmap of each
+    environment's scan: batching a scan re-traces its body until the
+    batched carries settle, so the scan of a vmapped step traces the MJX
+    step once, in about half the time, for the same program.
+
     Args:
-      one: ``(*inputs_of_one, carry_of_one, k0) -> (carry, out)``: S steps
-        of one environment from its step ``k0`` (a ``lax.scan``).
+      step: ``(*inputs_of_one, carry_of_one, k) -> (carry, out)``: step ``k``
+        (int32 scalar, the environment's step count) of one environment;
+        ``out`` a pytree of per-step records or None.
       carry: the batch's carries, leading axis B. inputs: a tuple of
         pytrees of the environments' inputs, leading axis B.
       slots: environments side by side (B or more: the whole batch).
       n_steps, segment_steps: as ``run_segments``. done: carry -> (B,) bool.
 
     Returns:
-      (final carry, records or None (none with refill), steps_run).
+      (final carry, records with (B, n_steps, ...) arrays or None (none with
+      refill), steps_run).
     """
     batch = int(done(carry).shape[0])
+    size = max(1, min(int(segment_steps), int(n_steps)))
+    n_inputs = len(inputs)
+
+    def scan_segment(c, ins, k0, k_axis):
+        vstep = jax.vmap(step, in_axes=(0,) * (n_inputs + 1) + (k_axis,))
+        ks = jnp.arange(size, dtype=jnp.int32)
+        ks = k0 + ks if k_axis is None else k0[None, :] + ks[:, None]  # (S,) or (S, slots)
+        c, out = jax.lax.scan(lambda cc, k: vstep(*ins, cc, k), c, ks)
+        return c, jax.tree.map(lambda o: jnp.swapaxes(o, 0, 1), out)  # records (B, S, ...)
+
     if slots < batch:
-        final, steps_run = run_refill(lambda c, ins, k0: jax.vmap(one)(*ins, c, k0), carry, inputs, slots=slots,
+        final, steps_run = run_refill(lambda c, ins, k0: scan_segment(c, ins, k0, 0), carry, inputs, slots=slots,
                                       n_steps=n_steps, segment_steps=segment_steps, done=done)
         return final, None, steps_run
-
-    def segment(c, k0):
-        return jax.vmap(one, in_axes=(0,) * (len(inputs) + 1) + (None,))(*inputs, c, k0)
-
-    return run_segments(segment, carry, n_steps=n_steps, segment_steps=segment_steps,
-                        all_done=lambda c: jnp.all(done(c)))
+    return run_segments(lambda c, k0: scan_segment(c, inputs, k0, None), carry, n_steps=n_steps,
+                        segment_steps=segment_steps, all_done=lambda c: jnp.all(done(c)))
