@@ -273,6 +273,9 @@ def pass2(
     program_memory.release_if_crowded()
     tables = outcomes.geom_tables(robot) if tables is None else tables
     controller = ctl.controller_for("placement", robot) if controller is None else controller
+    # Pass 2 starts after the fall trigger: the pre-fall controller never runs in it, so every one shares its program.
+    config = config.replace(pre_fall=None)
+    latched = p1.latched.replace(controller=p1.latched.controller.replace(pre_fall_state=None))
     batch = rollout._batch_size(pushes)
     objects = rollout._broadcast_objects(objects, batch)
     if isinstance(plans, Plan):
@@ -292,7 +295,7 @@ def pass2(
     if controller.shaper is not None:
         rp = robot.planner_params() if robot_params is None else robot_params
         contexts = shaping_contexts(objects, p1.com_at_control, partial, rp, config.planner.reach_factor)
-    args = _strong((pushes, objects, p1.latched, _f32_plan(eplans), desired, jnp.asarray(p1.com_at_control),
+    args = _strong((pushes, objects, latched, _f32_plan(eplans), desired, jnp.asarray(p1.com_at_control),
                     ~executed, contexts))
     final, outcome, path, steps_run = _pass2_jit(mjx_model, *args, robot=robot, tables=tables, config=config,
                                                  controller=_strong(controller))

@@ -59,7 +59,7 @@ joints kept locked (the No Action strategy), reusing pass 1's compiled scan.
 from __future__ import annotations
 
 import math
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -73,6 +73,7 @@ from mjxfall.kernels.triggers import collinearity_residual, fall_trigger
 from mjxfall.sim import mjx_state, outcomes, program_memory, segments
 from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
 from mjxfall.sim.pd import joint_pd_torques, torques_to_ctrl
+from mjxfall.sim.pre_fall import PreFall
 
 
 # --------------------------------------------------------------------------
@@ -118,6 +119,9 @@ class RolloutConfig:
         the B pushes through this many environments, a finished push's
         environment taking the next one at the end of a segment
         (``segments.run_refill``; static; no records).
+      pre_fall: the controller before the fall trigger
+        (``mjxfall.sim.pre_fall.PreFall``); None is the built-in ``"stand"``,
+        the joint PD holding the nominal pose.
     """
 
     planner: PlannerConfig
@@ -137,6 +141,7 @@ class RolloutConfig:
     record_every: int = _struct.static_field(default=10)
     segment_steps: int = _struct.static_field(default=SEGMENT_STEPS)
     slots: int = _struct.static_field(default=0)
+    pre_fall: Optional[PreFall] = None
 
 
 def refill_slots(config: RolloutConfig, batch: int) -> int:
@@ -186,6 +191,7 @@ def make_rollout_config(
     record_every: int = 10,
     segment_steps: int = SEGMENT_STEPS,
     slots: int = 0,
+    pre_fall: Optional[PreFall] = None,
 ) -> RolloutConfig:
     """A RolloutConfig in user units (s, deg, m) for a model of the given time step (s).
 
@@ -193,7 +199,8 @@ def make_rollout_config(
     rest or to the hard cap ``max_time`` (default ``horizon + 1.5`` s).
     ``segment_steps`` >= ``max_time / timestep`` runs the whole cap as one
     scan, with no early stop; ``slots`` (0: the whole batch) is how many
-    environments a batch runs through side by side (``refill_slots``).
+    environments a batch runs through side by side (``refill_slots``);
+    ``pre_fall`` the controller before the fall trigger (None: ``"stand"``).
     """
     planner = default_planner_config() if planner is None else planner
     max_time = horizon + CAP_BEYOND_HORIZON if max_time is None else max_time
@@ -219,6 +226,7 @@ def make_rollout_config(
         record_every=max(1, int(record_every)),
         segment_steps=max(1, int(segment_steps)),
         slots=max(0, int(slots)),
+        pre_fall=pre_fall,
     )
 
 
@@ -239,6 +247,8 @@ class ControllerState:
       n_samples: int32 samples taken.
       control_triggered: bool. control_time: s (NaN before).
       steady: bool, the control trigger fired on collinear samples.
+      pre_fall_state: the pre-fall controller's own state (None for
+        ``"stand"``), frozen from the fall trigger on.
     """
 
     fall_triggered: jax.Array
@@ -251,6 +261,7 @@ class ControllerState:
     control_triggered: jax.Array
     control_time: jax.Array
     steady: jax.Array
+    pre_fall_state: Any = None
 
 
 @_struct.dataclass
@@ -387,8 +398,8 @@ def push_wrench(dx: mjx.Data, robot, push: Push, floor_z: float, dt: float) -> j
     return jnp.zeros((robot.mj_model.nbody, 6), dtype).at[robot.trunk_body].set(wrench)
 
 
-def _controller(dx: mjx.Data, ctl: ControllerState, robot, config: RolloutConfig, dt: float):
-    """The pass-1 controller at one state: triggers, locking, motors off, torques.
+def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config: RolloutConfig, dt: float):
+    """The pass-1 controller at one state: triggers, the pre-fall control, locking, motors off, torques.
 
     Returns (new ControllerState, ctrl (nu,), fired bool (control trigger now),
     world CoM (3,), the planner's RobotState of this state).
@@ -417,12 +428,20 @@ def _controller(dx: mjx.Data, ctl: ControllerState, robot, config: RolloutConfig
     steps = jnp.where(fall_now, 0, ctl.steps_since_fall)
     motors_off = ctl.motors_off | (incl > config.max_inclination)
 
-    target = jnp.where(fell, q_lock, jnp.asarray(robot.nominal_joints, dtype))
-    tau = joint_pd_torques(
-        q, qd, target, 0.0, jnp.asarray(robot.kp, dtype), jnp.asarray(robot.kd, dtype), jnp.asarray(robot.torque_limit, dtype)
-    )
-    tau = jnp.where(motors_off, 0.0, tau)
-    ctrl = torques_to_ctrl(tau, robot.actuator_ids, jnp.asarray(robot.actuator_scale, dtype), robot.mj_model.nu)
+    gains = (jnp.asarray(robot.kp, dtype), jnp.asarray(robot.kd, dtype), jnp.asarray(robot.torque_limit, dtype))
+    scale = jnp.asarray(robot.actuator_scale, dtype)
+    pre_fall_state = ctl.pre_fall_state
+    if config.pre_fall is None:  # "stand": one PD, towards the nominal pose before the trigger, q_lock after
+        target = jnp.where(fell, q_lock, jnp.asarray(robot.nominal_joints, dtype))
+        tau = jnp.where(motors_off, 0.0, joint_pd_torques(q, qd, target, 0.0, *gains))
+        ctrl = torques_to_ctrl(tau, robot.actuator_ids, scale, robot.mj_model.nu)
+    else:
+        pre_ctrl, pre_state = config.pre_fall.control(m, dx, t, config.pre_fall.params, ctl.pre_fall_state)
+        pre_ctrl = jnp.asarray(pre_ctrl, dtype).reshape(robot.mj_model.nu)
+        locked = torques_to_ctrl(joint_pd_torques(q, qd, q_lock, 0.0, *gains), robot.actuator_ids, scale,
+                                 robot.mj_model.nu)
+        ctrl = jnp.where(motors_off, 0.0, jnp.where(fell, locked, pre_ctrl))
+        pre_fall_state = _select(fell, ctl.pre_fall_state, pre_state)
 
     window = pc.collinear_window
     sample = fell & ~ctl.control_triggered & (steps % config.control_every == 0)
@@ -443,6 +462,7 @@ def _controller(dx: mjx.Data, ctl: ControllerState, robot, config: RolloutConfig
         control_triggered=ctl.control_triggered | fired,
         control_time=jnp.where(fired, t, ctl.control_time),
         steady=jnp.where(fired, steady_now, ctl.steady),
+        pre_fall_state=pre_fall_state,
     )
     return new, ctrl, fired, com, state
 
@@ -478,7 +498,7 @@ def _env_step(m: mjx.Model, push: Push, objects: jax.Array, c: _Carry, k, robot,
     t = dx0.time
 
     def control(dk):
-        ctl, ctrl, fired, com, state = _controller(dk, c.ctl, robot, config, dt)
+        ctl, ctrl, fired, com, state = _controller(m, dk, c.ctl, robot, config, dt)
         return ctrl, push_wrench(dk, robot, push, floor_z, dt), (ctl, fired, com, state, dk)
 
     dx1, (ctl, fired, com, state, dk) = controlled_step(m, dx0, control)
@@ -542,7 +562,7 @@ _run_jit = jax.jit(_run, static_argnames=("robot", "tables"))
 # Initial and restart states
 
 
-def _initial_controller(robot, window: int, dtype=jnp.float32) -> ControllerState:
+def _initial_controller(robot, window: int, dtype=jnp.float32, pre_fall_state=None) -> ControllerState:
     nan = jnp.full((), jnp.nan, dtype)
     return ControllerState(
         fall_triggered=jnp.zeros((), bool),
@@ -555,6 +575,7 @@ def _initial_controller(robot, window: int, dtype=jnp.float32) -> ControllerStat
         control_triggered=jnp.zeros((), bool),
         control_time=nan,
         steady=jnp.zeros((), bool),
+        pre_fall_state=pre_fall_state,
     )
 
 
@@ -562,7 +583,8 @@ def _initial_carry(m: mjx.Model, robot, n_objects: int, config: RolloutConfig) -
     """One environment at the nominal pose at rest, nothing triggered."""
     dx = mjx.make_data(m)
     dx = dx.replace(qpos=jnp.asarray(robot.nominal_qpos, dx.qpos.dtype))
-    ctl = _initial_controller(robot, config.planner.collinear_window, dx.qpos.dtype)
+    pre_state = None if config.pre_fall is None else config.pre_fall.init_state(m)
+    ctl = _initial_controller(robot, config.planner.collinear_window, dx.qpos.dtype, pre_state)
     mon = outcomes.init_monitor(n_objects, dx.qpos.dtype)
     latched = Latched(
         qpos=dx.qpos, qvel=dx.qvel, act=dx.act, qacc_warmstart=dx.qacc_warmstart, time=dx.time, controller=ctl, monitor=mon

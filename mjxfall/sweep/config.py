@@ -40,7 +40,12 @@ optional ``[robot]`` (the planner's robot circle and height) and
 ``[controller]``
   ``variant``: ``placement`` | ``partial`` | ``all`` (the default: the
   paper's full controller), the controller of the validate and oracle
-  tiers (``grid.controller_variants`` runs an ablation instead).
+  tiers (``grid.controller_variants`` runs an ablation instead);
+  ``pre_fall``: the control before the fall trigger, ``"stand"`` (the
+  default: the joint PD holding the nominal pose) or a function of one's
+  own, ``"module:function"`` or ``"file.py:function"``
+  (``mjxfall.sim.pre_fall``), with ``pre_fall_params`` (a table of numbers
+  or lists of numbers) as its parameters.
 
 Relative paths are looked up next to the sweep file, then in the current
 folder, then in the project folder (where ``models/`` lives).
@@ -70,7 +75,7 @@ import tomllib
 from typing import Annotated, Any, Literal, Optional, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_serializer, model_validator
 
 from mjxfall.robot import asimo_like_params
 
@@ -434,9 +439,28 @@ class RolloutTable(_Strict):
 
 class ControllerTable(_Strict):
     """``[controller]``: the controller variant of the validate and oracle tiers (``grid.controller_variants``
-    overrides it with an ablation)."""
+    overrides it with an ablation) and the pre-fall controller of pass 1 with its parameters."""
 
     variant: Literal["placement", "partial", "all"] = "all"
+    pre_fall: Annotated[str, Field(min_length=1)] = "stand"
+    pre_fall_params: dict[Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$")],
+                          Union[float, list[float]]] = Field(default_factory=dict)
+
+
+class ResolvedController(ControllerTable):
+    """``[controller]`` resolved: with the sha256 of the pre-fall controller's source file (None for
+    ``"stand"`` and for a module without one). The pre-fall fields are left out of the JSON while they
+    hold their defaults, so sweeps that do not set them keep their identity."""
+
+    pre_fall_sha256: Optional[str] = None
+
+    @model_serializer(mode="wrap")
+    def _without_defaults(self, handler):
+        data = handler(self)
+        if self.pre_fall == "stand" and not self.pre_fall_params and self.pre_fall_sha256 is None:
+            for key in ("pre_fall", "pre_fall_params", "pre_fall_sha256"):
+                data.pop(key, None)
+        return data
 
 
 class SweepFile(_Strict):
@@ -522,7 +546,7 @@ class ResolvedConfig(_Strict):
     scenes: tuple[ResolvedScene, ...]
     planner_variants: tuple[PlannerVariant, ...]
     rollout: ResolvedRollout
-    controller: ControllerTable
+    controller: ResolvedController
 
     @property
     def n_scenarios(self) -> int:
@@ -677,6 +701,40 @@ def _resolve_model(path: pathlib.Path, text: str, index: int, base: pathlib.Path
     return model, found
 
 
+def _resolve_controller(path: pathlib.Path, table: ControllerTable, base: pathlib.Path) -> ResolvedController:
+    """``[controller]`` with its pre-fall controller imported (a one-line ConfigError if it does not)."""
+    from mjxfall.sim.pre_fall import STAND, PreFallError, load_pre_fall, source_sha256
+
+    sha = None
+    if table.pre_fall != STAND:
+        try:
+            _, source = load_pre_fall(table.pre_fall, base)
+        except PreFallError as exc:
+            raise ConfigError(f"{path}: controller.pre_fall: {exc}") from None
+        sha = source_sha256(source)
+    elif table.pre_fall_params:
+        raise ConfigError(f"{path}: controller.pre_fall_params: 'stand' takes no parameters")
+    return ResolvedController(**table.model_dump(), pre_fall_sha256=sha)
+
+
+def pre_fall_of(config: "ResolvedSweep"):
+    """The ``PreFall`` of a resolved config (None for ``"stand"``), its source found again and sha256-checked."""
+    from mjxfall.sim.pre_fall import STAND, PreFallError, load_pre_fall, make_pre_fall, source_sha256
+
+    c = config.controller
+    if c.pre_fall == STAND:
+        return None
+    base = pathlib.Path(config.source).resolve().parent if config.source else pathlib.Path.cwd()
+    try:
+        control, source = load_pre_fall(c.pre_fall, base)
+    except PreFallError as exc:
+        raise ConfigError(f"{config.source or 'config'}: controller.pre_fall: {exc}") from None
+    if source_sha256(source) != c.pre_fall_sha256:
+        raise ConfigError(f"{config.source or 'config'}: controller.pre_fall: {c.pre_fall!r} has changed since the "
+                          f"dataset was made (sha256 {str(c.pre_fall_sha256)[:12]})")
+    return make_pre_fall(control, c.pre_fall_params)
+
+
 def _resolve_scene(path: pathlib.Path, item, index: int, base: pathlib.Path) -> ResolvedScene:
     where = f"{path}: grid.scenes[{index}]"
     if isinstance(item, str):
@@ -788,7 +846,7 @@ def load_sweep(path: str | pathlib.Path, tier: Optional[str] = None) -> Resolved
         scenes=scenes,
         planner_variants=variants,
         rollout=spec.rollout.resolved(),
-        controller=spec.controller,
+        controller=_resolve_controller(path, spec.controller, base),
     )
     if config.n_scenarios > MAX_PUSHES:
         raise ConfigError(f"{path}: grid: {config.n_scenarios} pushes is more than the limit of {MAX_PUSHES}; "

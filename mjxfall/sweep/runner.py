@@ -141,9 +141,11 @@ def context(config: ResolvedSweep, model: int, scene: int) -> _Context:
 def rollout_config(config: ResolvedSweep, robot, planner, **record):
     """The RolloutConfig of a resolved sweep's ``[rollout]`` table for one robot and planner variant.
 
-    Its ``slots`` are ``devices.rollout_slots`` of the chunk (no refill where ``record`` asks for paths).
+    Its ``slots`` are ``devices.rollout_slots`` of the chunk (no refill where ``record`` asks for paths); its
+    ``pre_fall`` the sweep's ``[controller] pre_fall`` (``config.pre_fall_of``).
     """
     from mjxfall.sim.rollout import make_rollout_config
+    from mjxfall.sweep.config import pre_fall_of
 
     r = config.rollout
     return make_rollout_config(
@@ -157,6 +159,7 @@ def rollout_config(config: ResolvedSweep, robot, planner, **record):
         max_inclination_deg=r.max_inclination_deg,
         planner=planner,
         slots=0 if record else rollout_slots(config.chunk_size),
+        pre_fall=pre_fall_of(config),
         **record,
     )
 
