@@ -54,3 +54,17 @@ def machine_info(*packages: str) -> dict:
 def count_files(folder: pathlib.Path) -> int:
     """Files under ``folder`` (0 where it does not exist): how many entries a compile cache holds."""
     return sum(1 for p in folder.rglob("*") if p.is_file()) if folder.exists() else 0
+
+
+def write_result(result: dict, name: str, out=None):
+    """Write a benchmark's JSON to ``out`` (default ``benchmarks/results/<name>-<platform>.json``); returns the path."""
+    import json
+    import pathlib
+
+    import jax
+
+    path = pathlib.Path(out) if out else (pathlib.Path(__file__).resolve().parent / "results"
+                                          / f"{name}-{jax.devices()[0].platform}.json")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2, default=float))
+    return path

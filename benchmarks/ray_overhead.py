@@ -25,7 +25,6 @@ sweeps. Prints a table and writes JSON (``--out``, default
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import pathlib
 import sys
@@ -35,7 +34,7 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from benchmarks._machine import machine_info  # noqa: E402
+from benchmarks._machine import machine_info, write_result  # noqa: E402
 
 SWEEP = """
 [sweep]
@@ -106,7 +105,6 @@ def main(argv=None) -> int:
     if args.chunk % 72:
         parser.error("--chunk must be a multiple of 72 (the sweep's directions)")
     os.environ.setdefault("MJXFALL_CACHE_DIR", str(ROOT / ".cache" / "jax-ray-bench"))
-    import jax
 
     with tempfile.TemporaryDirectory() as tmp:
         folder = pathlib.Path(tmp)
@@ -134,10 +132,7 @@ def main(argv=None) -> int:
               f"{r.get('cluster_start_s', 0):.2f} | {r.get('overhead_per_shard_s', float('nan')):.3f} |")
     for d in result["datasets"]:
         print(f"{d['dataset']}: {d['rows']} rows in {d['files']} files, {d['bytes_per_row']:.0f} bytes per row")
-    out = pathlib.Path(args.out or ROOT / "benchmarks" / "results" / f"ray-overhead-{jax.devices()[0].platform}.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2, default=float))
-    print(f"wrote {out}")
+    print(f"wrote {write_result(result, 'ray-overhead', args.out)}")
     return 0
 
 

@@ -27,7 +27,6 @@ Prints a table and writes JSON (``--out``, default
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import statistics
 import sys
@@ -39,7 +38,7 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from benchmarks._machine import machine_info  # noqa: E402
+from benchmarks._machine import machine_info, write_result  # noqa: E402
 from mjxfall.sweep import runner  # noqa: E402
 from mjxfall.sweep.config import load_sweep  # noqa: E402
 from mjxfall.sweep.grid import push_grid  # noqa: E402
@@ -57,7 +56,8 @@ def measure(config_path: str, shares: list[float], repeats: int) -> dict:
     grid = push_grid(config, 0)
     size = min(config.chunk_size, config.grid.n_pushes)
     pushes = grid.pushes(0, size, size)
-    objects = np.broadcast_to(runner.scene_objects(config, 0), (size,) + runner.scene_objects(config, 0).shape)
+    rows = runner.scene_objects(config, 0)
+    objects = np.broadcast_to(rows, (size,) + rows.shape)
     planner = ctx.planner_configs[0]
     base = ctx.rollout_configs[0]
     variants = tuple(runner.controller_variants(config)[0])
@@ -128,10 +128,7 @@ def main(argv=None) -> int:
         print(f"| {r['slots'] or r['pushes']} | {r['pass1_env_steps']:,} ({r['pass1_env_steps'] / fixed:.2f}, "
               f"{r['ideal_pass1'] / fixed:.2f}) | {r['pass2_env_steps']:,} ({r['pass2_env_steps'] / fixed:.2f}, "
               f"{r['ideal_pass2'] / fixed:.2f}) | {r['median_s']:.1f} | {r['first_call_s']:.1f} | {agree} | {ddir} |")
-    out = pathlib.Path(args.out or ROOT / "benchmarks" / "results" / f"refill-{jax.devices()[0].platform}.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2, default=float))
-    print(f"\nwrote {out}")
+    print(f"\nwrote {write_result(result, 'refill', args.out)}")
     return 0
 
 

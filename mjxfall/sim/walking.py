@@ -37,15 +37,15 @@ Measured on the ASIMO-like robot (tests/test_walking.py): 0.15 m steps of
 the CoM height 0.679-0.692 m (nominal 0.6845), each step within 1.4 cm of
 where the plan puts it from the stance foot. In MuJoCo C, 0.10 m and 0.15 m
 steps of 0.8 s walked 20 steps; 0.20 and 0.25 m steps walk 12 with 1.0 s per
-step, and 0.20 m steps of 0.8 s fall sideways. Pass 1's fall trigger is not yet told about walking:
-in single support the capture point leaves the stance sole in normal
-walking, so the gait is not yet a sweep's ``pre_fall``.
+step, and 0.20 m steps of 0.8 s fall sideways. Pass 1's fall trigger is not
+yet told about walking: in single support the capture point leaves the
+stance sole in normal walking, so the gait is not yet a sweep's
+``pre_fall``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
 
 import jax.numpy as jnp
 import mujoco
@@ -54,7 +54,7 @@ import numpy as np
 from mjxfall.sim.pd import joint_pd_torques, torques_to_ctrl
 
 GRAVITY = 9.81
-#: Control period of the plan's tables, s (the model's time step).
+#: How far ahead the ZMP preview control looks, s.
 PREVIEW_S = 1.6
 
 
