@@ -27,7 +27,7 @@ from mujoco import mjx
 
 from mjxfall.robot import load_robot
 from mjxfall.sim.rollout import controlled_step
-from mjxfall.sim.walking import _leg_ik, plan_walk, walk_control, walk_ctrl_numpy
+from mjxfall.sim.walking import _foot_bodies, _leg_ik, plan_walk, walk_control, walk_ctrl_numpy
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 STEP, N_STEPS = 0.15, 12
@@ -43,11 +43,6 @@ def plan(robot):
     return plan_walk(robot, step_length=STEP, single_support_s=0.6, double_support_s=0.2, n_steps=N_STEPS)
 
 
-def _feet(robot):
-    m = robot.mj_model
-    return [int(m.jnt_bodyid[m.joint(robot.joint_names[leg[4]]).id]) for leg in (robot.left_leg, robot.right_leg)]
-
-
 @pytest.fixture(scope="module")
 def c_run(robot, plan):
     """MuJoCo C: (CoM (T, 3), ankles (T, 2, 3), trunk height (T,))."""
@@ -55,7 +50,7 @@ def c_run(robot, plan):
     d = mujoco.MjData(m)
     d.qpos[:] = robot.nominal_qpos
     mujoco.mj_forward(m, d)
-    feet = _feet(robot)
+    feet = _foot_bodies(robot)
     com, ankles, trunk = [], [], []
     for _ in plan.times:
         d.ctrl[:] = walk_ctrl_numpy(plan, robot, d)
@@ -72,7 +67,7 @@ def mjx_run(robot, plan):
     mx = mjx.put_model(robot.mj_model)
     control = walk_control(plan, robot)
     zero = jnp.zeros((robot.mj_model.nbody, 6), jnp.float32)
-    feet = np.asarray(_feet(robot))
+    feet = np.asarray(_foot_bodies(robot))
 
     def body(dx, _):
         def ctrl(dk):
@@ -92,7 +87,7 @@ def test_the_leg_ik_puts_the_ankle_where_asked(robot):
     leg = robot.left_leg
     adr = np.asarray(robot.qpos_adr)[leg]
     hip = m.body_pos[m.body("l_thigh").id]
-    foot = _feet(robot)[0]
+    foot = _foot_bodies(robot)[0]
     for _ in range(20):
         rel = np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1), -rng.uniform(0.45, 0.57)])
         d.qpos[:] = robot.nominal_qpos

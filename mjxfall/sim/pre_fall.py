@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxfall import _struct
-from mjxfall.sim.pd import joint_pd_torques, torques_to_ctrl
+from mjxfall.sim.pd import pd_ctrl
 
 #: The built-in pre-fall controller: the joint PD holding the nominal pose.
 STAND = "stand"
@@ -74,19 +74,10 @@ def make_pre_fall(control: Callable, params: Optional[dict] = None) -> PreFall:
 def stand_control(robot) -> Callable:
     """The built-in ``"stand"`` controller in the pre-fall signature: the robot's joint PD towards its nominal
     pose (no state, no parameters). A starting point for controllers of one's own."""
-    kp = np.asarray(robot.kp, np.float32)
-    kd = np.asarray(robot.kd, np.float32)
-    limit = np.asarray(robot.torque_limit, np.float32)
     nominal = np.asarray(robot.nominal_joints, np.float32)
-    scale = np.asarray(robot.actuator_scale, np.float32)
 
     def control(mjx_model, mjx_data, time, params, state):
-        dtype = mjx_data.qpos.dtype
-        q = mjx_data.qpos[robot.qpos_adr]
-        qd = mjx_data.qvel[robot.dof_adr]
-        tau = joint_pd_torques(q, qd, jnp.asarray(nominal, dtype), 0.0, jnp.asarray(kp, dtype),
-                               jnp.asarray(kd, dtype), jnp.asarray(limit, dtype))
-        return torques_to_ctrl(tau, robot.actuator_ids, jnp.asarray(scale, dtype), robot.mj_model.nu), state
+        return pd_ctrl(robot, mjx_data.qpos, mjx_data.qvel, nominal), state
 
     return control
 

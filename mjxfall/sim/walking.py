@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjxfall.sim.pd import joint_pd_torques, torques_to_ctrl
+from mjxfall.sim.pd import pd_ctrl
 
 GRAVITY = 9.81
 #: How far ahead the ZMP preview control looks, s.
@@ -326,12 +326,8 @@ def walk_control(plan: GaitPlan, robot):
         root_vel = mjx_data.qvel[int(robot.root_dof_adr):int(robot.root_dof_adr) + 2]
         feet_xy = mjx_data.xpos[feet, :2]
         target = _targets(plan, robot, index, com, root_vel, feet_xy, jnp.asarray(nominal, dtype), jnp)
-        q = mjx_data.qpos[robot.qpos_adr]
-        qd = mjx_data.qvel[robot.dof_adr]
-        tau = joint_pd_torques(q, qd, target.astype(dtype), jnp.asarray(plan.joint_vel, dtype)[index],
-                               jnp.asarray(robot.kp, dtype), jnp.asarray(robot.kd, dtype),
-                               jnp.asarray(robot.torque_limit, dtype))
-        return torques_to_ctrl(tau, robot.actuator_ids, jnp.asarray(robot.actuator_scale, dtype), robot.mj_model.nu), state
+        qd_target = jnp.asarray(plan.joint_vel, dtype)[index]
+        return pd_ctrl(robot, mjx_data.qpos, mjx_data.qvel, target.astype(dtype), qd_target), state
 
     return control
 
@@ -344,10 +340,7 @@ def walk_ctrl_numpy(plan: GaitPlan, robot, data: mujoco.MjData) -> np.ndarray:
     root_vel = data.qvel[int(robot.root_dof_adr):int(robot.root_dof_adr) + 2].copy()
     feet_xy = data.xpos[_foot_bodies(robot), :2].copy()
     target = _targets(plan, robot, index, com, root_vel, feet_xy, np.asarray(robot.nominal_joints, float), np)
-    q = data.qpos[robot.qpos_adr]
-    qd = data.qvel[robot.dof_adr]
-    tau = joint_pd_torques(q, qd, target, plan.joint_vel[index], robot.kp, robot.kd, robot.torque_limit)
-    return torques_to_ctrl(tau, robot.actuator_ids, robot.actuator_scale, robot.mj_model.nu)
+    return pd_ctrl(robot, data.qpos, data.qvel, target, plan.joint_vel[index])
 
 
 __all__ = ["GaitPlan", "plan_walk", "walk_control", "walk_ctrl_numpy"]
