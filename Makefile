@@ -13,7 +13,8 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
 
-# The demo shares the tests' compile cache (same shapes: tests/test_validate.py).
+# The demo keeps its compiled programs in the checkout's cache folder, beside the tests' (which compile with
+# other XLA flags, tests/conftest.py, so the two do not share entries).
 demo: export MJXFALL_CACHE_DIR := $(CURDIR)/.cache/jax
 demo: $(STAMP)
 	$(VENV)/bin/mjxfall scene sweeps/figure1_scene.toml --out out/figure1_scene.png

@@ -1,4 +1,5 @@
-"""Shared test set-up: JAX's persistent compilation cache, and compiled programs released per module.
+"""Shared test set-up: XLA:CPU's compile flags, JAX's persistent compilation cache, and compiled programs
+released per module.
 
 The cache lives in ``.cache/jax`` of the checkout (``MJXFALL_TEST_CACHE``
 moves it) and is exported as ``MJXFALL_CACHE_DIR``, so that subprocesses and
@@ -10,7 +11,16 @@ import gc
 import os
 import pathlib
 
-import jax
+#: XLA:CPU compile options for the suite: XLA's older loop emitters instead of its fusion emitters.
+#: Almost all of the suite's time is compiling MJX programs that then run for well under a second,
+#: and the older emitters compile them in about half the time. ``MJXFALL_TEST_XLA_FLAGS=""`` runs the
+#: suite with XLA's defaults. Set before JAX starts its backend, which reads ``XLA_FLAGS`` once.
+_TEST_XLA_FLAGS = os.environ.get("MJXFALL_TEST_XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+_user_flags = os.environ.get("XLA_FLAGS", "")
+os.environ["XLA_FLAGS"] = " ".join(
+    [_user_flags] + [flag for flag in _TEST_XLA_FLAGS.split() if flag.split("=")[0] not in _user_flags]).strip()
+
+import jax  # noqa: E402 (after XLA_FLAGS)
 import pytest
 
 _CACHE = pathlib.Path(os.environ.get("MJXFALL_TEST_CACHE", pathlib.Path(__file__).parent.parent / ".cache" / "jax"))
@@ -43,8 +53,9 @@ def _release_compiled_programs():
 SHARED_SCOPES = {"tests/test_pass2_mujoco_c.py": "tests/test_shaping.py"}
 
 #: The slowest files first (cold, on a 2-core machine), so the workers finish together.
-SLOWEST_FIRST = ("tests/test_pass2_mujoco_c.py", "tests/test_shaping.py", "tests/test_planner.py", "tests/test_refine.py",
-                 "tests/test_report.py", "tests/test_second_humanoid.py")
+SLOWEST_FIRST = ("tests/test_pass2_mujoco_c.py", "tests/test_shaping.py", "tests/test_planner.py", "tests/test_validate.py",
+                 "tests/test_report.py", "tests/test_refine.py", "tests/test_sweep_cli.py", "tests/test_plan_tier.py",
+                 "tests/test_pre_fall.py", "tests/test_devices.py", "tests/test_second_humanoid.py")
 
 
 def pytest_collection_modifyitems(session, config, items):
@@ -68,8 +79,8 @@ def pytest_xdist_make_scheduler(config, log):
 
 
 # --------------------------------------------------------------------------
-# Where the suite's time goes: MJXFALL_COMPILE_LOG=FILE appends one line per XLA compile
-# (test id, seconds, the compiled function's name), to find the tests that compile the most.
+# Where the suite's time goes: MJXFALL_COMPILE_LOG=FILE appends one line per trace, lowering and
+# XLA compile (test id, seconds, the stage, the function's name), to find the tests that compile the most.
 
 _CURRENT_TEST = {"id": "collection"}
 
@@ -82,9 +93,14 @@ def pytest_runtest_setup(item):
 if os.environ.get("MJXFALL_COMPILE_LOG"):
     import jax.monitoring
 
+    _STAGES = {"jaxpr_trace_duration": "trace", "jaxpr_to_mlir_module_duration": "lower",
+               "backend_compile_duration": "compile", "cache_retrieval_time_sec": "cache load",
+               "compile_time_saved_sec": "compile saved by the cache"}
+
     def _log_compile(event: str, seconds: float, **kwargs) -> None:
-        if event.endswith("backend_compile_duration"):
+        stage = _STAGES.get(event.rsplit("/", 1)[-1])
+        if stage:
             with open(os.environ["MJXFALL_COMPILE_LOG"], "a") as log:
-                log.write(f"{_CURRENT_TEST['id']}\t{seconds:.3f}\t{kwargs.get('fun_name', '')}\n")
+                log.write(f"{_CURRENT_TEST['id']}\t{seconds:.3f}\t{stage}\t{kwargs.get('fun_name', '')}\n")
 
     jax.monitoring.register_event_duration_secs_listener(_log_compile)

@@ -48,7 +48,8 @@ def test_sweep_over_four_host_devices_equals_one_device(tmp_path):
     config.write_text(PLAN_TOML)
     one, four = tmp_path / "one", tmp_path / "four"
     assert main(["sweep", str(config), "--out", str(one), "--quiet"]) == 0
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, JAX_PLATFORMS="cpu",
+               XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4".strip())
     done = subprocess.run([sys.executable, "-c", SHARDED_SWEEP, "sweep", str(config), "--out", str(four), "--quiet"],
                           cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]

@@ -27,22 +27,33 @@ SWEEP = f"""
 [sweep]
 name = "limp"
 tier = "validate"
-chunk_size = 2
+chunk_size = 4
 
 [grid]
-directions_deg = [0.0]
+directions_deg = [0.0, 135.0]
 forces_n = [40.0, 60.0]
 durations_s = [0.1]
-scenes = ["{ROOT / 'sweeps' / 'figure1_scene.toml'}"]
+
+[[grid.scenes]]
+name = "two_objects"
+objects = [
+  {{name = "box", x = 0.8, y = 0.0, radius = 0.15, height = 1.0}},
+  {{name = "post", x = -1.0, y = 1.0, radius = 0.2, height = 1.0}},
+]
 
 [rollout]
-horizon_s = 1.0
+horizon_s = 1.5
+max_time_s = 3.0
 
 [controller]
 variant = "placement"
 pre_fall = "{EXAMPLE}:soft_stand"
 pre_fall_params = {{gain = 0.0}}
 """
+
+
+# The batch shape, scene and rollout settings of tests/test_report.py's validate sweep: pass 2 and the planner
+# (which the pre-fall controller does not enter) share its compiled programs.
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +98,7 @@ def robot_and_model():
 
 
 def test_a_limp_robot_falls_from_pushes_it_would_stand(limp_rows):
-    assert len(limp_rows) == 2
+    assert len(limp_rows) == 4
     assert limp_rows["fall_triggered"].all()
     assert limp_rows["baseline_fell"].all()
     assert (limp_rows["fall_trigger_time_s"] < 1.0).all()
@@ -101,9 +112,9 @@ def test_the_controller_state_stops_at_the_fall_trigger(sweep_file, limp_rows):
 
     config = load_sweep(sweep_file)
     ctx = runner.context(config, 0, 0)
-    pushes = runner._place(push_grid(config, 0).pushes(0, 2, 2))
+    pushes = runner._place(push_grid(config, 0).pushes(0, 4, 4))
     rows = runner.scene_objects(config, 0)
-    objects = np.broadcast_to(rows, (2,) + rows.shape)
+    objects = np.broadcast_to(rows, (4,) + rows.shape)
     p1 = rollout.pass1(ctx.mx, ctx.robot, pushes, objects, ctx.rollout_configs[0])
     dt = float(ctx.robot.mj_model.opt.timestep)
     count = np.asarray(p1.latched.controller.pre_fall_state)

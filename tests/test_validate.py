@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 
 import jax
+import jax.monitoring
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -69,20 +70,27 @@ DIR_TOL = math.radians(2.0)
 
 
 _PASS2_TRACES = []
+_PASS2_EXECUTABLES = []  # one entry per executable of pass 2 XLA made (compiled or loaded from the persistent cache)
 
 
 @pytest.fixture(scope="module", autouse=True)
 def _count_pass2_traces():
-    """Count this module's traces of pass 2 (its per-environment start runs once per trace; autouse: set up before
-    the other fixtures)."""
+    """Count this module's traces of pass 2 (its per-environment start runs once per trace) and the executables
+    made from them (autouse: set up before the other fixtures)."""
     original = P2._env_start
 
     def counted(*args, **kwargs):
         _PASS2_TRACES.append(1)  # runs at trace time only
         return original(*args, **kwargs)
 
+    def executable(event: str, seconds: float, **kwargs) -> None:
+        if event.endswith("backend_compile_duration") and kwargs.get("fun_name") == "jit(_pass2_run)":
+            _PASS2_EXECUTABLES.append(seconds)
+
     P2._env_start = counted
+    jax.monitoring.register_event_duration_secs_listener(executable)
     yield
+    jax.monitoring.unregister_event_duration_listener(executable)
     P2._env_start = original
 
 
@@ -274,8 +282,10 @@ def test_pass2_stops_once_every_environment_is_finished(validation, config, robo
 
 
 def test_pass2_compiled_once(validation, hand):
-    """validate()'s pass 2 (a planner Plan) and the hand-built ExecutionPlans share one program."""
+    """validate()'s pass 2 (a planner Plan on pass 1's device arrays) and the hand-built ExecutionPlans (on pass 1's
+    results round-tripped through NumPy, as ``hand`` does) share one trace and one executable."""
     assert len(_PASS2_TRACES) == 1
+    assert len(_PASS2_EXECUTABLES) == 1, _PASS2_EXECUTABLES
 
 
 # -------------------------------------------------------------------- oracle

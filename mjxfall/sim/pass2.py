@@ -295,10 +295,10 @@ def pass2(
     if controller.shaper is not None:
         rp = robot.planner_params() if robot_params is None else robot_params
         contexts = shaping_contexts(objects, p1.com_at_control, partial, rp, config.planner.reach_factor)
-    args = _strong((pushes, objects, latched, _f32_plan(eplans), desired, jnp.asarray(p1.com_at_control),
-                    ~executed, contexts))
+    args = rollout.placed_like_model(_strong((pushes, objects, latched, _f32_plan(eplans), desired,
+                                              jnp.asarray(p1.com_at_control), ~executed, contexts)), mjx_model)
     final, outcome, path, steps_run = _pass2_jit(mjx_model, *args, robot=robot, tables=tables, config=config,
-                                                 controller=_strong(controller))
+                                                 controller=rollout.placed_like_model(_strong(controller), mjx_model))
     outcome = jax.tree.map(
         lambda new, old: jnp.where(executed.reshape(executed.shape + (1,) * (new.ndim - 1)), new, old), outcome,
         p1.outcome,

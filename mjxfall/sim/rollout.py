@@ -665,6 +665,23 @@ def _result(final: _Carry, path, config: RolloutConfig, steps_run) -> Pass1Resul
 # Public entry points
 
 
+def placed_like_model(tree, m: mjx.Model):
+    """``tree`` with its uncommitted array leaves committed to the model's device, when that is one device.
+
+    ``mjx.put_model`` commits the model to a device, so a pass's results are committed arrays, while
+    arrays made on the host (``jnp.asarray`` of NumPy) are not. A jitted pass compiles a separate
+    program for each, whose persistent-cache key differs too: pass 2 from pass 1's results and pass 2
+    from the same results round-tripped through NumPy compiled twice. Placing the host's arrays where
+    the model is gives both one program. Sharded models and leaves are left as they are.
+    """
+    leaf = next((x for x in jax.tree.leaves(m) if isinstance(x, jax.Array)), None)
+    if leaf is None or not leaf.committed or len(leaf.devices()) != 1:
+        return tree
+    device = next(iter(leaf.devices()))
+    return jax.tree.map(
+        lambda x: jax.device_put(x, device) if isinstance(x, jax.Array) and not x.committed else x, tree)
+
+
 def pass1(m: mjx.Model, robot, pushes: Push, objects, config: RolloutConfig, tables: Optional[GeomTables] = None) -> Pass1Result:
     """Pass 1 (the no-controller baseline) of a batch of pushes in MJX.
 
@@ -687,6 +704,7 @@ def pass1(m: mjx.Model, robot, pushes: Push, objects, config: RolloutConfig, tab
     batch = _batch_size(pushes)
     objects = _broadcast_objects(objects, batch)
     carry = _initial_batch(m, robot, batch, int(objects.shape[1]), config)
+    pushes, objects, carry = placed_like_model((jax.tree.map(jnp.asarray, pushes), jnp.asarray(objects), carry), m)
     final, path, steps_run = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
     return _result(final, path, config, steps_run)
 
@@ -730,7 +748,8 @@ def pass2_no_action(
     tables = outcomes.geom_tables(robot) if tables is None else tables
     batch = _batch_size(pushes)
     objects = _broadcast_objects(objects, batch)
-    carry = _carry_from_latched_jit(m, p1)
+    carry = _carry_from_latched_jit(m, placed_like_model(jax.tree.map(jnp.asarray, p1), m))
+    pushes, objects = placed_like_model((jax.tree.map(jnp.asarray, pushes), jnp.asarray(objects)), m)
     final, _, steps_run = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
     res = _result(final, None, config, steps_run)
     keep = p1.control_triggered
