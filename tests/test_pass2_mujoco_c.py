@@ -113,16 +113,14 @@ from mujoco import mjx
 
 from mjxfall.kernels.push import Push
 from mjxfall.kernels.strategies import Strategy
-from mjxfall.robot import load_robot
 from mjxfall.sim import controller as ctl
 from mjxfall.sim import execution as ex
 from mjxfall.sim import outcomes, rollout
 from mjxfall.sim import pass2 as P2
 
-from tests.test_robot import ASIMO_SPEC
 
 # The batch of tests/test_shaping.py (imported, so the two cannot drift apart).
-from tests.test_shaping import PUSH_S, batch_variants, make_config, make_objects, make_pushes  # noqa: E402
+from tests.test_shaping import PUSH_S, batch_variants, make_config, make_objects, make_pushes, make_robot  # noqa: E402
 LIFT_HEIGHT = 0.05  # m, the hand-built lifts
 
 DT = 0.005  # s, the model's time step (asserted)
@@ -182,7 +180,7 @@ CASES = {
 
 @pytest.fixture(scope="module")
 def robot():
-    r = load_robot(None, ASIMO_SPEC)
+    r = make_robot()  # test_shaping.py's: the robot of ``batch_variants``
     assert r.mj_model.opt.timestep == DT
     return r
 

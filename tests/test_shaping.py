@@ -69,7 +69,10 @@ B = 4
 OBJECTS = np.array([[0.80, 0.05, 0.15, 1.0], [0.15, -0.85, 0.15, 1.0]], np.float32)
 
 
+@functools.lru_cache(maxsize=None)
 def make_robot():
+    """One RobotModel per process: a jitted pass takes the robot as a static argument (compared by identity), so
+    tests/test_pass2_mujoco_c.py's own pass 2 on this robot reuses ``batch_variants``' program."""
     return load_robot(None, ASIMO_SPEC)
 
 
