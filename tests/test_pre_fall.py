@@ -23,6 +23,8 @@ from mjxfall.sim.pre_fall import PreFallError, load_pre_fall, stand_control
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "soft_stand.py"
 
+# The batch shape, scene and rollout settings of tests/test_report.py's validate sweep: pass 2 and the planner
+# (which the pre-fall controller does not enter) share its compiled programs.
 SWEEP = f"""
 [sweep]
 name = "limp"
@@ -50,10 +52,6 @@ variant = "placement"
 pre_fall = "{EXAMPLE}:soft_stand"
 pre_fall_params = {{gain = 0.0}}
 """
-
-
-# The batch shape, scene and rollout settings of tests/test_report.py's validate sweep: pass 2 and the planner
-# (which the pre-fall controller does not enter) share its compiled programs.
 
 
 @pytest.fixture(scope="module")
