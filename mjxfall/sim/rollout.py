@@ -666,7 +666,7 @@ def _result(final: _Carry, path, config: RolloutConfig, steps_run) -> Pass1Resul
 
 
 def placed_like_model(tree, m: mjx.Model):
-    """``tree`` with its uncommitted array leaves committed to the model's device, when that is one device.
+    """``tree``'s leaves as JAX arrays, the uncommitted ones committed to the model's device when that is one.
 
     ``mjx.put_model`` commits the model to a device, so a pass's results are committed arrays, while
     arrays made on the host (``jnp.asarray`` of NumPy) are not. A jitted pass compiles a separate
@@ -674,12 +674,12 @@ def placed_like_model(tree, m: mjx.Model):
     from the same results round-tripped through NumPy compiled twice. Placing the host's arrays where
     the model is gives both one program. Sharded models and leaves are left as they are.
     """
+    tree = jax.tree.map(jnp.asarray, tree)
     leaf = next((x for x in jax.tree.leaves(m) if isinstance(x, jax.Array)), None)
     if leaf is None or not leaf.committed or len(leaf.devices()) != 1:
         return tree
     device = next(iter(leaf.devices()))
-    return jax.tree.map(
-        lambda x: jax.device_put(x, device) if isinstance(x, jax.Array) and not x.committed else x, tree)
+    return jax.tree.map(lambda x: x if x.committed else jax.device_put(x, device), tree)
 
 
 def pass1(m: mjx.Model, robot, pushes: Push, objects, config: RolloutConfig, tables: Optional[GeomTables] = None) -> Pass1Result:
@@ -704,7 +704,7 @@ def pass1(m: mjx.Model, robot, pushes: Push, objects, config: RolloutConfig, tab
     batch = _batch_size(pushes)
     objects = _broadcast_objects(objects, batch)
     carry = _initial_batch(m, robot, batch, int(objects.shape[1]), config)
-    pushes, objects, carry = placed_like_model((jax.tree.map(jnp.asarray, pushes), jnp.asarray(objects), carry), m)
+    pushes, objects, carry = placed_like_model((pushes, objects, carry), m)
     final, path, steps_run = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
     return _result(final, path, config, steps_run)
 
@@ -748,8 +748,8 @@ def pass2_no_action(
     tables = outcomes.geom_tables(robot) if tables is None else tables
     batch = _batch_size(pushes)
     objects = _broadcast_objects(objects, batch)
-    carry = _carry_from_latched_jit(m, placed_like_model(jax.tree.map(jnp.asarray, p1), m))
-    pushes, objects = placed_like_model((jax.tree.map(jnp.asarray, pushes), jnp.asarray(objects)), m)
+    carry = _carry_from_latched_jit(m, placed_like_model(p1, m))
+    pushes, objects = placed_like_model((pushes, objects), m)
     final, _, steps_run = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
     res = _result(final, None, config, steps_run)
     keep = p1.control_triggered
