@@ -85,12 +85,12 @@ def _outcome_columns(prefix: str, who: str) -> list[Column]:
         Column(f"{prefix}_hit_object", _I32, "", f"{who}: index of the first object hit in the scene, -1 if none", _SIM),
         Column(f"{prefix}_hit_object_name", _S, "", f"{who}: name of the first object hit, empty if none", _SIM),
         Column(f"{prefix}_hit_body_name", _S, "", f"{who}: robot body that hit it first, empty if none", _SIM),
-        Column(f"{prefix}_hit_time_s", _F64, "s", f"{who}: time of the first hit from the push start, NaN if none", _SIM),
+        Column(f"{prefix}_hit_time_s", _F64, "s", f"{who}: time of the first hit, NaN if none", _SIM),
         Column(f"{prefix}_hit_speed_mps", _F64, "m/s", f"{who}: speed of the hitting body towards the object at the "
                "first hit, NaN if none", _SIM),
         Column(f"{prefix}_hit_energy_j", _F64, "J", f"{who}: the robot's kinetic energy at the first hit, NaN if none",
                _SIM),
-        Column(f"{prefix}_touchdown_time_s", _F64, "s", f"{who}: touchdown time from the push start, NaN without", _SIM),
+        Column(f"{prefix}_touchdown_time_s", _F64, "s", f"{who}: touchdown time, NaN without", _SIM),
         Column(f"{prefix}_direction_deg", _F64, "deg",
                f"{who}: actual fall direction (CoM ground projection, control trigger to touchdown), NaN without", _SIM),
         Column(f"{prefix}_end_time_s", _F64, "s", f"{who}: when the rollout stopped (at rest, diverged or the cap)", _SIM),
@@ -110,11 +110,17 @@ COLUMNS: tuple[Column, ...] = tuple(
         Column("push_force_n", _F64, "N", "push force (horizontal)"),
         Column("push_duration_s", _F64, "s", "push duration"),
         Column("push_height_m", _F64, "m", "height of the point of application above the floor"),
+        Column("push_time_s", _F64, "s", "when the push began, from the start of the rollout (0: standing at rest; "
+               "times below count from the rollout start too)"),
         Column("fall_triggered", _B, "", "the fall trigger fired"),
-        Column("fall_trigger_time_s", _F64, "s", "fall trigger time from the push start, NaN without"),
+        Column("fall_trigger_time_s", _F64, "s", "fall trigger time, NaN without"),
         Column("control_triggered", _B, "", "the control trigger fired (MJX pass 1)", _SIM),
-        Column("control_trigger_time_s", _F64, "s", "control trigger time from the push start, NaN without"),
+        Column("control_trigger_time_s", _F64, "s", "control trigger time, NaN without"),
         Column("steady", _B, "", "the control trigger fired on collinear capture points (steady fall)"),
+        Column("support_at_push", _S, "", "soles on the floor when the push began (MJX pass 1): double, left, right, "
+               "none (the gait's support phase)", _SIM),
+        Column("support_at_control", _S, "", "soles on the floor at the control trigger, the support the planner "
+               "plans from: double, left, right, none; empty without a control trigger", _SIM),
         Column("late", _B, "", "plan tier: the robot would land before the control trigger", _PLAN_ONLY),
         Column("n_safe_regions", _I32, "", "number of safe fall regions at the control trigger"),
         Column("unavoidable", _B, "", "no safe fall region (planner)"),
@@ -123,7 +129,7 @@ COLUMNS: tuple[Column, ...] = tuple(
         Column("step_target_x_m", _F64, "m", "chosen step target (sole centre) x, world frame; NaN unless a step"),
         Column("step_target_y_m", _F64, "m", "chosen step target (sole centre) y, world frame; NaN unless a step"),
         Column("predicted_direction_deg", _F64, "deg", "planner's predicted fall direction of the chosen candidate"),
-        Column("predicted_time_s", _F64, "s", "planner's predicted touchdown time from the push start"),
+        Column("predicted_time_s", _F64, "s", "planner's predicted touchdown time"),
         Column("predicted_score", _F64, "", "score of the chosen candidate (<= 1 is safe; inf: no safe region)"),
         Column("predicted_safe", _B, "", "the chosen candidate's score is <= 1"),
         Column("na_direction_deg", _F64, "deg", "predicted fall direction under No Action"),
@@ -180,6 +186,13 @@ COLUMNS: tuple[Column, ...] = tuple(
 OPTIONAL_COLUMNS: tuple[Column, ...] = (
     Column("controller_variant", _S, "", "controller variant (mjxfall.sim.validate.CONTROLLER_VARIANTS): none, "
            "placement, partial, all; rows (push_id, controller_variant)", _SIM),
+    Column("walk_speed_mps", _F64, "m/s", "walking speed of the gait the push interrupted (controller.pre_fall = "
+           "'walk')", _SIM),
+    Column("gait_next_step_foot", _S, "", "the foot the gait would have put down next after the push began: left, "
+           "right; empty after its last step", _SIM),
+    Column("gait_next_step_x_m", _F64, "m", "where the gait's next footstep would have been (sole centre, as planned, "
+           "world frame) x; NaN after its last step", _SIM),
+    Column("gait_next_step_y_m", _F64, "m", "... y", _SIM),
 )
 
 PARTITION_COLUMNS: tuple[Column, ...] = (

@@ -129,8 +129,8 @@ def test_the_controller_is_part_of_the_sweep_identity(sweep_file, tmp_path):
     (tmp_path / "stand.toml").write_text(stand_text)
     stand = load_sweep(tmp_path / "stand.toml")
     assert "pre_fall" not in stand.json() and stand.sha256 != limp.sha256
-    assert pre_fall_of(stand) is None
-    assert float(pre_fall_of(limp).params["gain"]) == 0.0
+    assert pre_fall_of(stand, None) is None
+    assert float(pre_fall_of(limp, None).params["gain"]) == 0.0
 
     # A copy of the controller that is edited after the sweep was resolved no longer matches its dataset.
     copy = tmp_path / "soft_stand_copy.py"
@@ -140,7 +140,7 @@ def test_the_controller_is_part_of_the_sweep_identity(sweep_file, tmp_path):
     resolved = load_sweep(tmp_path / "copy.toml")
     copy.write_text(source + "\n# edited\n")
     with pytest.raises(ConfigError, match="controller.pre_fall: .* has changed"):
-        pre_fall_of(resolved)
+        pre_fall_of(resolved, None)
 
 
 @pytest.mark.parametrize("value, message", [

@@ -37,6 +37,18 @@ durations_s = [0.1]
 scenes = ["{SCENE}"]
 """
 
+#: A validate-tier sweep of a walking robot (only resolved here: its bad variants never run).
+WALK_TOML = PLAN_TOML.replace('tier = "plan"', 'tier = "validate"').replace("durations_s = [0.1]", (
+    "durations_s = [0.1]\npush_times_s = [2.2]")) + """
+[rollout]
+horizon_s = 1.5
+max_time_s = 3.0
+
+[controller]
+pre_fall = "walk"
+pre_fall_params = {n_steps = 4}
+"""
+
 
 def _write(tmp: pathlib.Path, name: str, text: str) -> pathlib.Path:
     path = tmp / name
@@ -197,6 +209,21 @@ BAD = {
                                           'y = 0.0, radius = 0.2}]}]'), "grid.scenes[0].objects[0]"),
     "push_above_robot": (PLAN_TOML.replace("durations_s = [0.1]", "durations_s = [0.1]\nheights_m = [0.9, 4.0]"),
                          "grid.heights_m[1]: a push at 4 m is above model 'asimo_like'"),
+    "negative_push_time": (PLAN_TOML.replace("durations_s = [0.1]", "durations_s = [0.1]\npush_times_s = [1.0, -2.0]"),
+                           "grid.push_times_s[1]: push times must be in [0, 60] s"),
+    "speeds_without_walk": (PLAN_TOML.replace("durations_s = [0.1]", "durations_s = [0.1]\nwalk_speeds_mps = [0.2]"),
+                            "grid.walk_speeds_mps: needs controller.pre_fall = 'walk'"),
+    "walk_in_plan_tier": (PLAN_TOML + '\n[controller]\npre_fall = "walk"\n',
+                          "controller.pre_fall: 'walk' needs the validate or oracle tier"),
+    "unknown_walk_param": (WALK_TOML.replace("n_steps = 4", "n_steps = 4, stride = 0.3"),
+                           "controller.pre_fall_params.stride: 'walk' takes step_length,"),
+    "walk_cap_before_rest": (WALK_TOML.replace("max_time_s = 3.0", "max_time_s = 2.0"),
+                             "rollout.max_time_s: the gait's last step lands at 4.20 s"),
+    "speed_and_step_length": (WALK_TOML.replace("n_steps = 4", "n_steps = 4, step_length = 0.1").replace(
+        "durations_s = [0.1]", "durations_s = [0.1]\nwalk_speeds_mps = [0.1, 0.2]"),
+        "controller.pre_fall_params.step_length: set either it or grid.walk_speeds_mps"),
+    "bad_walk_value": (WALK_TOML.replace("n_steps = 4", "n_steps = 4, single_support_s = -0.6"),
+                       "controller.pre_fall: model 'asimo_like': walk: single_support_s must be a positive number"),
 }
 
 

@@ -11,6 +11,8 @@ or at the time limit. The MJX tier replaces all of this by simulation.
 
 from __future__ import annotations
 
+from typing import Optional
+
 import jax
 import jax.numpy as jnp
 
@@ -30,12 +32,26 @@ class Push:
       direction: rad, counter-clockwise from the robot's forward axis.
       force: N. duration: s.
       height: height of the point of application above the ground, m.
+      start: when the push begins, s from the start of the rollout (None:
+        at 0). The MJX tiers run the pre-fall controller (standing, or a
+        gait) until then; the plan tier's standing impulse model does not
+        depend on it.
+      pre_fall_variant: int32, which of the pre-fall controller's parameter
+        sets runs before this push (``mjxfall.sim.pre_fall``: a walking
+        speed); None: the first.
     """
 
     direction: jax.Array
     force: jax.Array
     duration: jax.Array
     height: jax.Array
+    start: Optional[jax.Array] = None
+    pre_fall_variant: Optional[jax.Array] = None
+
+
+def push_start(push: Push):
+    """When the push begins, s (0 where ``push.start`` is None)."""
+    return jnp.zeros_like(push.duration) if push.start is None else push.start
 
 
 @_struct.dataclass
@@ -44,8 +60,9 @@ class TriggerState:
 
     Attributes:
       falls: bool, the fall trigger fired (else the robot recovers).
-      fall_time: time of the fall trigger from the push start, s.
-      control_time: time of the control trigger from the push start, s.
+      fall_time: time of the fall trigger, s from the start of the rollout
+        (the push starts at ``push.start``).
+      control_time: time of the control trigger, s, likewise.
       steady: bool, the control trigger fired on collinear capture points.
       late: bool, the robot would land before the control trigger.
       state: the robot at the control trigger.
@@ -111,8 +128,8 @@ def to_control_trigger(push: Push, robot: RobotParams, config: PlannerConfig) ->
     )
     return TriggerState(
         falls=falls,
-        fall_time=push.duration,
-        control_time=push.duration + elapsed,
+        fall_time=push_start(push) + push.duration,
+        control_time=push_start(push) + push.duration + elapsed,
         steady=steady & ~late,
         late=late,
         state=state,

@@ -123,41 +123,95 @@ def _class_caption() -> str:
     return "; ".join(f"{k}: {CLASS_MEANING[k]}" for k in OUTCOME_CLASSES) + "."
 
 
-def map_section(frame: pd.DataFrame, tier: str) -> Section:
+def _success_figure(part: pd.DataFrame, tier: str, label: str):
+    """The baseline and controller polar success maps of some pushes: (figure, caption)."""
+    import matplotlib.pyplot as plt
+
     from mjxfall.report import plots
 
+    d, f = part["push_direction_deg"].to_numpy(), part["push_force_n"].to_numpy()
+    fig = plt.figure(figsize=(12.5, 4.8))
+    ax1 = fig.add_subplot(1, 2, 1, projection="polar")
+    ax2 = fig.add_subplot(1, 2, 2, projection="polar")
+    if tier == "plan":
+        kw = dict(split=True, legend_keys=PREDICTED_CLASSES)
+        plots.polar_category_map(ax1, d, f, predicted_class(part, "na_predicted_safe"), plots.OUTCOME_COLOURS,
+                                 "baseline (No Action), predicted by the planner", **kw)
+        plots.polar_category_map(ax2, d, f, predicted_class(part, "predicted_safe"), plots.OUTCOME_COLOURS,
+                                 "controller (chosen strategy), predicted by the planner", **kw)
+        caption = ("Plan tier: safety predicted by the pendulum planner (score <= 1), not simulated. "
+                   "Run the validate tier for MJX outcomes.")
+    else:
+        kw = dict(split=True, legend_keys=OUTCOME_CLASSES)
+        plots.polar_category_map(ax1, d, f, outcome_class(part, "baseline"), plots.OUTCOME_COLOURS,
+                                 "baseline: no controller (MJX pass 1)", **kw)
+        plots.polar_category_map(ax2, d, f, outcome_class(part, "controller"), plots.OUTCOME_COLOURS,
+                                 "controller: the plan executed (MJX pass 2)", **kw)
+        caption = "MJX outcomes. " + _class_caption()
+    fig.suptitle(label, fontsize=10)
+    fig.tight_layout()
+    return fig, caption
+
+
+def map_section(frame: pd.DataFrame, tier: str) -> Section:
     sec = Section("Polar success maps", "Angle: push direction (deg, counter-clockwise from the robot's forward "
                   "axis); radius: push force (N). Each cell is split into slices in proportion to the outcomes of "
-                  "its pushes (other axes: durations, heights, jitter, pooled), so that no outcome is hidden by a "
-                  "majority; the legend counts the pushes of every class, zeros included.")
+                  "its pushes (other axes: durations, heights, push times, jitter, pooled), so that no outcome is "
+                  "hidden by a majority; the legend counts the pushes of every class, zeros included.")
     groups, more = _groups(frame)
     for label, part in groups:
-        import matplotlib.pyplot as plt
-
-        d, f = part["push_direction_deg"].to_numpy(), part["push_force_n"].to_numpy()
-        fig = plt.figure(figsize=(12.5, 4.8))
-        ax1 = fig.add_subplot(1, 2, 1, projection="polar")
-        ax2 = fig.add_subplot(1, 2, 2, projection="polar")
-        if tier == "plan":
-            kw = dict(split=True, legend_keys=PREDICTED_CLASSES)
-            plots.polar_category_map(ax1, d, f, predicted_class(part, "na_predicted_safe"), plots.OUTCOME_COLOURS,
-                                     "baseline (No Action), predicted by the planner", **kw)
-            plots.polar_category_map(ax2, d, f, predicted_class(part, "predicted_safe"), plots.OUTCOME_COLOURS,
-                                     "controller (chosen strategy), predicted by the planner", **kw)
-            caption = ("Plan tier: safety predicted by the pendulum planner (score <= 1), not simulated. "
-                       "Run the validate tier for MJX outcomes.")
-        else:
-            kw = dict(split=True, legend_keys=OUTCOME_CLASSES)
-            plots.polar_category_map(ax1, d, f, outcome_class(part, "baseline"), plots.OUTCOME_COLOURS,
-                                     "baseline: no controller (MJX pass 1)", **kw)
-            plots.polar_category_map(ax2, d, f, outcome_class(part, "controller"), plots.OUTCOME_COLOURS,
-                                     "controller: the plan executed (MJX pass 2)", **kw)
-            caption = "MJX outcomes. " + _class_caption()
-        fig.suptitle(label, fontsize=10)
-        fig.tight_layout()
+        fig, caption = _success_figure(part, tier, label)
         sec.images.append(Image(f"success_{_slug(label)}.png", f"success map: {label}", caption, _png(fig)))
     if more:
         sec.notes.append(f"{more} more group(s) not drawn.")
+    return sec
+
+
+#: ``support_at_push`` values in the order the gait section lists them, with what they mean.
+SUPPORT_MEANING = {"double": "double support (both soles on the floor)",
+                   "left": "single support on the left foot (the right one swinging)",
+                   "right": "single support on the right foot (the left one swinging)",
+                   "none": "no sole on the floor"}
+
+
+def gait_section(frame: pd.DataFrame, tier: str) -> Optional[Section]:
+    """Counts and success maps by the support phase at the push (and by push time and walking speed), and the
+    forward pushes one by one: where the gait's next footstep would have been, where the planner stepped.
+    None for datasets of pushes from standing at rest at one time."""
+    if tier == "plan" or "support_at_push" not in frame.columns:
+        return None
+    phases = [p for p in SUPPORT_MEANING if p in set(frame["support_at_push"])]
+    times = frame["push_time_s"].nunique() if "push_time_s" in frame.columns else 1
+    walking = "walk_speed_mps" in frame.columns
+    if len(phases) <= 1 and times <= 1 and not walking:
+        return None
+    text = ("Pushes by the support phase when the push began (``support_at_push``, measured in MJX pass 1: "
+            + "; ".join(f"{p}: {SUPPORT_MEANING[p]}" for p in phases) + ")"
+            + (", by push time and by walking speed. The robot was walking (controller.pre_fall = 'walk'): "
+               "pass 1's fall trigger counts the gait's next foothold as support, so a normal step is no fall; "
+               "in single support at the control trigger the lifts do not exist and only the swinging foot can "
+               "step, from where it is." if walking else ", and by push time."))
+    sec = Section("By gait phase", text)
+    sec.tables.append(Table("by support phase at the push", tables.group_table(frame, "support_at_push")))
+    if times > 1:
+        sec.tables.append(Table("by push time (s)", tables.group_table(frame, "push_time_s")))
+    if walking and frame["walk_speed_mps"].nunique() > 1:
+        sec.tables.append(Table("by walking speed (m/s)", tables.group_table(frame, "walk_speed_mps")))
+    for phase in phases:
+        part = frame[frame["support_at_push"] == phase]
+        fig, caption = _success_figure(part, tier, f"{SUPPORT_MEANING[phase]}: {len(part)} pushes")
+        sec.images.append(Image(f"success_support_{phase}.png", f"success map: {phase}", caption, _png(fig)))
+    if walking:
+        forward = frame[np.isclose(np.mod(frame["push_direction_deg"] + 180.0, 360.0) - 180.0, 0.0, atol=1e-6)]
+        if len(forward):
+            cols = [c for c in ("push_force_n", "push_time_s", "walk_speed_mps", "support_at_push",
+                                "gait_next_step_foot", "gait_next_step_x_m", "gait_next_step_y_m", "strategy",
+                                "step_target_x_m", "step_target_y_m", "baseline_status", "baseline_hit_object_name",
+                                "controller_status", "controller_hit_object_name", "controller_at_rest", "rescued",
+                                "harmed") if c in forward.columns]
+            rows = forward.sort_values(["push_force_n", "push_time_s"])[cols].head(48).round(3)
+            sec.tables.append(Table("forward pushes (0 deg): the gait's next footstep (as planned) against the "
+                                    "planner's step", rows.reset_index(drop=True)))
     return sec
 
 
@@ -443,8 +497,11 @@ def oracle_section(frame: pd.DataFrame) -> Optional[Section]:
 def build_sections(frame: pd.DataFrame, manifest: store.Manifest, filmstrip: bool = True) -> list[Section]:
     """Every section of the report of a dataset (its rows and its typed manifest)."""
     tier = tables.tier_of(frame)
-    sections = [counts_section(frame, tier), fidelity_section(frame, tier), map_section(frame, tier),
-                strategy_section(frame), error_section(frame, tier)]
+    sections = [counts_section(frame, tier), fidelity_section(frame, tier), map_section(frame, tier)]
+    gait = gait_section(frame, tier)
+    if gait is not None:
+        sections.append(gait)
+    sections += [strategy_section(frame), error_section(frame, tier)]
     oracle = oracle_section(frame)
     if oracle is not None:
         sections.append(oracle)
@@ -533,7 +590,11 @@ def report_meta(frame: pd.DataFrame, manifest: store.Manifest, results, title: O
         "versions": ", ".join(f"{k} {v}" for k, v in manifest.versions.items() if v),
         "device": "{platform} ({kind}) x{count}".format(**device),
         "grid": (f"{len(grid.directions_deg)} directions x {len(grid.forces_n)} forces x "
-                 f"{len(grid.durations_s)} durations x {max(1, len(grid.heights_m))} heights; "
+                 f"{len(grid.durations_s)} durations x {max(1, len(grid.heights_m))} heights"
+                 + (f" x {len(grid.push_times_s)} push times" if len(grid.push_times_s) > 1 else "")
+                 + (f" x {len(grid.walk_speeds_mps)} walking speeds" if len(grid.walk_speeds_mps) > 1 else "")
+                 + (f"; pre-fall controller {cfg.controller.pre_fall}" if cfg.controller.pre_fall != "stand" else "")
+                 + "; "
                  f"models {', '.join(m.name for m in cfg.models)}; scenes "
                  f"{', '.join(s.name for s in cfg.scenes)}; planner variants "
                  f"{', '.join(v.name for v in cfg.planner_variants) or 'default'}"),

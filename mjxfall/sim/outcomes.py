@@ -647,7 +647,7 @@ class Outcome:
       harmless: bool, no object hit and the status is neither DELAYED nor
         DIVERGED (a safe fall, a caught one, or no fall).
       safe: bool, fell and hit nothing and did not diverge.
-      touchdown_time: s from the push start, NaN without touchdown.
+      touchdown_time: s from the start of the rollout, NaN without touchdown.
       touchdown_com: (3,) world CoM at touchdown, m (NaN without).
       hit: bool, some object was hit (up to the end of the rollout).
       hit_object: int32 row of the first object hit, -1 if none.

@@ -27,7 +27,7 @@ from mujoco import mjx
 
 from mjxfall import _struct
 from mjxfall.kernels.planner import Plan
-from mjxfall.kernels.push import Push
+from mjxfall.kernels.push import Push, push_start
 from mjxfall.kernels.robot_params import RobotParams
 from mjxfall.sim import controller as ctl
 from mjxfall.sim import execution as ex
@@ -139,7 +139,7 @@ def _env_pass2(m, push: Push, objects, c: _Carry, k, desired, context, robot, ta
     dx1, (cs_new, ctrl, dk) = rollout.controlled_step(m, dx0, step_control)
     active = ~c.done
     mon, advance, finished = outcomes.monitor_step(m, dk, dx1, c.mon, active, robot, tables, objects, config,
-                                                   push.duration)
+                                                   push_start(push) + push.duration)
 
     # Execution records (of the state the controller saw, time t = t0 + t_exec).
     es = c.cs.execution

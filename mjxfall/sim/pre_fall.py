@@ -22,6 +22,20 @@ traceable by JAX (a policy network written in JAX qualifies): it runs inside
 A sweep names it ``[controller] pre_fall = "module:function"`` (an
 importable module) or ``"file.py:function"`` (a file, relative to the sweep
 file); :func:`load_pre_fall` imports it once per process.
+
+A controller that steps (a gait) may also have a ``next_foothold``
+attribute, ``next_foothold(mjx_model, mjx_data, time, params, state) ->
+(foot, centre, present)``: the foot (0 left, 1 right, int32) it puts down
+next, that sole's centre (2,) m in the world x-y, and whether there is one.
+Pass 1's fall trigger then counts the hull of the soles in contact *and*
+that foothold as the robot's support: in walking the capture point leaves
+the stance sole every step and the next footstep catches it, which is no
+fall. Without the attribute the support is the soles in contact.
+
+The built-in ``"walk"`` (``mjxfall.sim.walking.walk_pre_fall``) has one, and
+holds several plans (a walking speed each) as stacked parameters
+(``PreFall.variants``): each push picks its own through
+``Push.pre_fall_variant``, which pass 1 passes as ``params["variant"]``.
 """
 
 from __future__ import annotations
@@ -52,15 +66,30 @@ class PreFall:
       control: ``control(mjx_model, mjx_data, time, params, state) ->
         (ctrl (nu,), state)`` (static: compiled in; it is hashed by identity).
       params: dict name -> float32 array (traced).
+      variants: the params have a leading axis of variants (static); each
+        environment's controller gets them whole with its
+        ``Push.pre_fall_variant`` as ``params["variant"]``.
     """
 
     params: dict
     control: Callable = _struct.static_field(default=None)
+    variants: bool = _struct.static_field(default=False)
 
-    def init_state(self, mjx_model) -> Any:
+    def params_for(self, variant) -> dict:
+        """The params an environment's controller sees: ``params``, with ``"variant"`` when ``variants``."""
+        if not self.variants:
+            return self.params
+        return {**self.params, "variant": jnp.asarray(0 if variant is None else variant, jnp.int32)}
+
+    def init_state(self, mjx_model, variant=None) -> Any:
         """The controller's state at time 0 (None without an ``init_state`` attribute)."""
         init = getattr(self.control, "init_state", None)
-        return None if init is None else init(mjx_model, self.params)
+        return None if init is None else init(mjx_model, self.params_for(variant))
+
+    def next_foothold(self, mjx_model, mjx_data, time, params, state):
+        """The controller's ``next_foothold`` (module docstring), or None without one."""
+        fn = getattr(self.control, "next_foothold", None)
+        return None if fn is None else fn(mjx_model, mjx_data, time, params, state)
 
 
 def make_pre_fall(control: Callable, params: Optional[dict] = None) -> PreFall:

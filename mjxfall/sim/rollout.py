@@ -1,22 +1,27 @@
 """The MJX validation tier, pass 1: the no-controller baseline (DESIGN 2, 3.4, 3.9).
 
 ``pass1`` simulates a batch of pushes on the whole-body robot in MJX, from the
-nominal pose at rest, in one jitted scan of 5 ms steps vmapped over
+nominal pose at rest (the pre-fall controller, standing or a gait, runs
+until each push begins at ``Push.start``), in one jitted scan of 5 ms steps vmapped over
 environments, run in segments that stop once every environment is finished
 (``mjxfall.sim.segments``):
 
 1. **Push**: a horizontal force (``Push.direction`` rad, ``Push.force`` N)
    on the trunk body through ``xfrc_applied`` during the steps that start
-   before ``duration - dt/2`` (``round(duration / dt)`` steps). ``Push.height``
+   in ``[start - dt/2, start + duration - dt/2)`` (``round(duration / dt)``
+   steps; ``start`` 0 unless ``Push.start`` says otherwise). ``Push.height``
    is used: the force acts at the point ``height`` above the floor on the
    vertical through the trunk body's CoM (``xfrc_applied`` gets the force
    plus the moment about the trunk CoM of that offset; no yaw moment). A
    NaN height applies it at the trunk body's CoM.
 2. **Balance** before the fall trigger: the joint PD (``mjxfall.sim.pd``)
-   holding the nominal pose, clipped to the torque limits.
+   holding the nominal pose, clipped to the torque limits, or the sweep's
+   pre-fall controller (``RolloutConfig.pre_fall``, e.g. a gait). The soles
+   on the floor at the push's first step are recorded (the support phase).
 3. **Fall trigger** (latches once): ``fall_trigger`` on the capture point of
    the MJX CoM state and the support polygon of the soles in contact
-   (``mjxfall.sim.mjx_state``), or the trunk inclination past
+   (``mjxfall.sim.mjx_state``; with a pre-fall controller that steps, the
+   hull of those and its next foothold), or the trunk inclination past
    ``PlannerConfig.inclination_limit``. From then on the joints are
    **locked**: the same PD targets the joint angles of the trigger instant,
    with zero speed targets.
@@ -67,7 +72,7 @@ from mujoco import mjx
 
 from mjxfall import _struct
 from mjxfall.kernels.planner import PlannerConfig, RobotState, default_planner_config
-from mjxfall.kernels.push import Push
+from mjxfall.kernels.push import Push, push_start
 from mjxfall.kernels.support import capture_point, support_polygon
 from mjxfall.kernels.triggers import collinearity_residual, fall_trigger
 from mjxfall.sim import mjx_state, outcomes, program_memory, segments
@@ -249,6 +254,9 @@ class ControllerState:
       steady: bool, the control trigger fired on collinear samples.
       pre_fall_state: the pre-fall controller's own state (None for
         ``"stand"``), frozen from the fall trigger on.
+      pushed: bool, the push has begun.
+      contact_at_push: (2,) bool, [left, right] soles on the floor at the
+        first step of the push (the gait's support phase then).
     """
 
     fall_triggered: jax.Array
@@ -262,6 +270,8 @@ class ControllerState:
     control_time: jax.Array
     steady: jax.Array
     pre_fall_state: Any = None
+    pushed: Optional[jax.Array] = None
+    contact_at_push: Optional[jax.Array] = None
 
 
 @_struct.dataclass
@@ -318,6 +328,8 @@ class Pass1Result:
         every row): until every environment was finished, rounded up to a
         segment (``mjxfall.sim.segments``), at most the cap; with refill
         (``config.slots``), the steps the slots took side by side.
+      contact_at_push: (B, 2) bool, [left, right] soles on the floor when
+        the push began (both False where it never began).
     """
 
     fall_triggered: jax.Array
@@ -334,6 +346,7 @@ class Pass1Result:
     com_path: Optional[jax.Array]
     qpos_path: Optional[jax.Array] = None
     steps_run: Optional[jax.Array] = None
+    contact_at_push: Optional[jax.Array] = None
 
 
 # --------------------------------------------------------------------------
@@ -389,7 +402,8 @@ def push_wrench(dx: mjx.Data, robot, push: Push, floor_z: float, dt: float) -> j
     dz = 0.
     """
     dtype = dx.xipos.dtype
-    active = dx.time < push.duration - 0.5 * dt
+    start = push_start(push)
+    active = (dx.time >= start - 0.5 * dt) & (dx.time < start + push.duration - 0.5 * dt)
     force = push.force * jnp.stack([jnp.cos(push.direction), jnp.sin(push.direction), jnp.zeros_like(push.direction)])
     force = jnp.where(active, force, 0.0).astype(dtype)
     dz = jnp.where(jnp.isfinite(push.height), floor_z + push.height - dx.xipos[robot.trunk_body, 2], 0.0)
@@ -398,7 +412,26 @@ def push_wrench(dx: mjx.Data, robot, push: Push, floor_z: float, dt: float) -> j
     return jnp.zeros((robot.mj_model.nbody, 6), dtype).at[robot.trunk_body].set(wrench)
 
 
-def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config: RolloutConfig, dt: float):
+def _fall_support(m, dx, ctl: ControllerState, robot, config: RolloutConfig, params, centres, yaws, contact):
+    """The polygon (vertices (M, 2), mask (M,)) the fall trigger tests the capture point against.
+
+    The hull of the soles in contact; with a pre-fall controller that steps (``next_foothold``), the hull of
+    those and the sole it puts down next (``mjxfall.sim.pre_fall``).
+    """
+    half = jnp.asarray(robot.sole_half_extents, centres.dtype)
+    foothold = None if config.pre_fall is None else config.pre_fall.next_foothold(m, dx, dx.time, params,
+                                                                                 ctl.pre_fall_state)
+    if foothold is None:
+        return support_polygon(centres[:, :2], yaws, half, contact)
+    foot, centre, present = foothold
+    soles = jnp.concatenate([centres[:, :2], jnp.asarray(centre, centres.dtype)[None]])
+    soles_yaw = jnp.concatenate([yaws, jnp.zeros((1,), yaws.dtype)])
+    soles_half = jnp.concatenate([half, half[foot][None]])
+    return support_polygon(soles, soles_yaw, soles_half, jnp.concatenate([contact, jnp.asarray(present)[None]]))
+
+
+def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config: RolloutConfig, dt: float,
+                push: Push):
     """The pass-1 controller at one state: triggers, the pre-fall control, locking, motors off, torques.
 
     Returns (new ControllerState, ctrl (nu,), fired bool (control trigger now),
@@ -416,8 +449,11 @@ def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config:
     yaws = mjx_state.sole_yaws(axes)
     state = RobotState(com_pos=ground_com, com_vel=vel, sole_centers=centres[:, :2], sole_yaws=yaws, in_contact=contact)
     cp = capture_point(ground_com, vel)
-    polygon, mask = support_polygon(centres[:, :2], yaws, jnp.asarray(robot.sole_half_extents, dtype), contact)
+    params = None if config.pre_fall is None else config.pre_fall.params_for(push.pre_fall_variant)
+    polygon, mask = _fall_support(m, dx, ctl, robot, config, params, centres, yaws, contact)
     trig = fall_trigger(cp, polygon, mask, pc.fall_margin, incl, pc.inclination_limit)
+    push_now = ~ctl.pushed & (t >= push_start(push) - 0.5 * dt)
+    contact_at_push = jnp.where(push_now, contact, ctl.contact_at_push)
     q = dx.qpos[robot.qpos_adr]
     qd = dx.qvel[robot.dof_adr]
 
@@ -436,7 +472,7 @@ def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config:
         tau = jnp.where(motors_off, 0.0, joint_pd_torques(q, qd, target, 0.0, *gains))
         ctrl = torques_to_ctrl(tau, robot.actuator_ids, scale, robot.mj_model.nu)
     else:
-        pre_ctrl, pre_state = config.pre_fall.control(m, dx, t, config.pre_fall.params, ctl.pre_fall_state)
+        pre_ctrl, pre_state = config.pre_fall.control(m, dx, t, params, ctl.pre_fall_state)
         pre_ctrl = jnp.asarray(pre_ctrl, dtype).reshape(robot.mj_model.nu)
         locked = torques_to_ctrl(joint_pd_torques(q, qd, q_lock, 0.0, *gains), robot.actuator_ids, scale,
                                  robot.mj_model.nu)
@@ -463,6 +499,8 @@ def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config:
         control_time=jnp.where(fired, t, ctl.control_time),
         steady=jnp.where(fired, steady_now, ctl.steady),
         pre_fall_state=pre_fall_state,
+        pushed=ctl.pushed | push_now,
+        contact_at_push=contact_at_push,
     )
     return new, ctrl, fired, com, state
 
@@ -493,12 +531,12 @@ def _env_step(m: mjx.Model, push: Push, objects: jax.Array, c: _Carry, k, robot,
     dt = float(robot.mj_model.opt.timestep)
     floor_z = float(robot.floor_z)
     objects = jnp.asarray(objects, jnp.float32)
-    settle_from = push.duration
+    settle_from = push_start(push) + push.duration
     dx0 = c.dx
     t = dx0.time
 
     def control(dk):
-        ctl, ctrl, fired, com, state = _controller(m, dk, c.ctl, robot, config, dt)
+        ctl, ctrl, fired, com, state = _controller(m, dk, c.ctl, robot, config, dt, push)
         return ctrl, push_wrench(dk, robot, push, floor_z, dt), (ctl, fired, com, state, dk)
 
     dx1, (ctl, fired, com, state, dk) = controlled_step(m, dx0, control)
@@ -576,6 +614,8 @@ def _initial_controller(robot, window: int, dtype=jnp.float32, pre_fall_state=No
         control_time=nan,
         steady=jnp.zeros((), bool),
         pre_fall_state=pre_fall_state,
+        pushed=jnp.zeros((), bool),
+        contact_at_push=jnp.zeros((2,), bool),
     )
 
 
@@ -658,6 +698,7 @@ def _result(final: _Carry, path, config: RolloutConfig, steps_run) -> Pass1Resul
         com_path=None if path is None else path.get("com"),
         qpos_path=recorded_qpos(path, config),
         steps_run=jnp.full(final.done.shape, steps_run, jnp.int32),
+        contact_at_push=ctl.contact_at_push,
     )
 
 
@@ -704,6 +745,9 @@ def pass1(m: mjx.Model, robot, pushes: Push, objects, config: RolloutConfig, tab
     batch = _batch_size(pushes)
     objects = _broadcast_objects(objects, batch)
     carry = _initial_batch(m, robot, batch, int(objects.shape[1]), config)
+    if config.pre_fall is not None and config.pre_fall.variants and pushes.pre_fall_variant is not None:
+        states = jax.vmap(lambda v: config.pre_fall.init_state(m, v))(jnp.asarray(pushes.pre_fall_variant))
+        carry = carry.replace(ctl=carry.ctl.replace(pre_fall_state=states))
     pushes, objects, carry = placed_like_model((pushes, objects, carry), m)
     final, path, steps_run = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
     return _result(final, path, config, steps_run)

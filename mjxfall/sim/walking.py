@@ -37,10 +37,13 @@ Measured on the ASIMO-like robot (tests/test_walking.py): 0.15 m steps of
 the CoM height 0.679-0.692 m (nominal 0.6845), each step within 1.4 cm of
 where the plan puts it from the stance foot. In MuJoCo C, 0.10 m and 0.15 m
 steps of 0.8 s walked 20 steps; 0.20 and 0.25 m steps walk 12 with 1.0 s per
-step, and 0.20 m steps of 0.8 s fall sideways. Pass 1's fall trigger is not
-yet told about walking: in single support the capture point leaves the
-stance sole in normal walking, so the gait is not yet a sweep's
-``pre_fall``.
+step, and 0.20 m steps of 0.8 s fall sideways.
+
+In sweeps (``[controller] pre_fall = "walk"``, :func:`walk_pre_fall`) the
+plans are traced parameters, one per walking speed, and the controller tells
+pass 1's fall trigger where it puts its next foot (:func:`next_foothold`): in
+single support the capture point leaves the stance sole in normal walking,
+and the next footstep catches it.
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ import mujoco
 import numpy as np
 
 from mjxfall.sim.pd import pd_ctrl
+from mjxfall.sim.pre_fall import PreFall
 
 GRAVITY = 9.81
 #: How far ahead the ZMP preview control looks, s.
@@ -282,27 +286,101 @@ def plan_walk(robot, *, step_length: float = 0.15, single_support_s: float = 0.6
                     com_kp=float(com_kp), com_kd=float(com_kd))
 
 
-def _targets(plan: GaitPlan, robot, index, com, root_vel, feet_xy, nominal, xp):
-    """Joint targets (n,) of the controlled joints at plan sample ``index``, from the CoM x-y, the root's x-y
-    velocity and the feet's x-y (2, 2).
+def plan_walk_keywords(params: dict) -> dict:
+    """:func:`plan_walk`'s keywords from a sweep's ``[controller] pre_fall_params`` (numbers), every default
+    filled in (``n_steps`` an int)."""
+    import inspect
+
+    defaults = {k: v.default for k, v in inspect.signature(plan_walk).parameters.items()
+                if v.kind == inspect.Parameter.KEYWORD_ONLY}
+    out = {**defaults, **{k: float(v) for k, v in params.items()}}
+    n = out["n_steps"]
+    if float(n) != int(n):
+        raise ValueError(f"walk: n_steps must be a whole number (got {n})")
+    out["n_steps"] = int(n)
+    return out
+
+
+_PLANS: dict = {}
+
+
+def cached_plan(robot, **keywords) -> GaitPlan:
+    """:func:`plan_walk` of a robot, made once per process for each set of keywords."""
+    key = (id(robot), tuple(sorted(keywords.items())))
+    cached = _PLANS.get(key)
+    if cached is None or cached[0] is not robot:
+        cached = (robot, plan_walk(robot, **keywords))
+        _PLANS[key] = cached
+    return cached[1]
+
+
+#: The plan's per-sample arrays (T, ...), indexed every step; the rest of :func:`walk_tables` is constants.
+_PER_SAMPLE = ("pelvis", "ankles", "com", "com_vel", "joint_vel", "phase")
+
+
+def walk_tables(plan: GaitPlan, robot, dtype=np.float32) -> dict:
+    """The plan as a dict of NumPy arrays: what :func:`walk_pre_fall` passes as traced parameters.
+
+    Per sample: ``pelvis`` (T, 3), ``ankles`` (T, 2, 3), ``com`` and ``com_vel`` (T, 2), ``joint_vel``
+    (T, n), ``phase`` (T,) (0, 1, 2 as numbers); constants: ``footsteps`` (K, 3), ``sole_offset`` (2, 2)
+    (the sole centres in the foot frames), ``com_gains`` (2,) [kp, kd] and ``dt`` (). Plans of the same
+    timing and step count have the same shapes, so they share one compiled program.
+    """
+    f = lambda a: np.asarray(a, dtype)  # noqa: E731
+    return {"pelvis": f(plan.pelvis), "ankles": f(plan.ankles), "com": f(plan.com), "com_vel": f(plan.com_vel),
+            "joint_vel": f(plan.joint_vel), "phase": f(plan.phase), "footsteps": f(plan.footsteps),
+            "sole_offset": f(np.asarray(robot.sole_pos)[:, :2]), "com_gains": f([plan.com_kp, plan.com_kd]),
+            "dt": f(plan.dt)}
+
+
+def _sample(tables, time, variant=None, xp=jnp):
+    """The plan at ``time``: the per-sample rows at the nearest sample and the constants (one plan's).
+
+    ``variant`` (an int, may be traced) picks one plan of stacked tables (leading axis); indexing plan and
+    sample together gathers one row per environment, never a whole table.
+    """
+    pick = (lambda x: x) if variant is None else (lambda x: x[variant])
+    dt = pick(tables["dt"])
+    last = tables["pelvis"].shape[1 if variant is not None else 0] - 1
+    if xp is np:
+        index = int(np.clip(np.round(time / dt), 0, last))
+    else:
+        index = jnp.clip(jnp.round(time / dt).astype(jnp.int32), 0, last)
+    out = {}
+    for key, value in tables.items():
+        if key in _PER_SAMPLE:
+            out[key] = value[index] if variant is None else value[variant, index]
+        else:
+            out[key] = pick(value)
+    return out
+
+
+def _anchor(row, feet_xy, xp):
+    """(2,) m: where the feet that bear the weight are against where the plan has them (one sample)."""
+    ankles, phase = row["ankles"], row["phase"]
+    weight = xp.stack([phase != 1, phase != 2]).astype(ankles.dtype)  # (2,): the feet down
+    weight = weight / xp.sum(weight)
+    return xp.sum(weight[:, None] * (feet_xy - ankles[:, :2]), axis=0)
+
+
+def _targets(row, legs, com, root_vel, feet_xy, nominal, xp):
+    """Joint targets (n,) of the controlled joints at one plan sample (``_sample``), from the CoM x-y, the
+    root's x-y velocity and the feet's x-y (2, 2).
 
     The plan is re-anchored on the feet that bear the weight (the stance foot, or both in double support):
     it is shifted by where they are against where the plan has them, so a step is placed from the foot the
     robot stands on, not from the plan's world position, and small slips do not add up over the steps.
+    ``legs`` is the robot's constants: ((left leg, right leg) joint indices, (thigh, shank), hip offsets).
     """
-    table = (lambda a: a[index]) if xp is np else (lambda a: xp.asarray(a, xp.float32)[index])
-    pelvis, ankles, ref_com, ref_vel = table(plan.pelvis), table(plan.ankles), table(plan.com), table(plan.com_vel)
-    phase = table(plan.phase.astype(np.int32))
-    weight = xp.stack([phase != 1, phase != 2]).astype(ankles.dtype)  # (2,): the feet down
-    weight = weight / xp.sum(weight)
-    anchor = xp.sum(weight[:, None] * (feet_xy - ankles[:, :2]), axis=0)  # (2,) m
-    shift = anchor + plan.com_kp * (ref_com + anchor - com) + plan.com_kd * (ref_vel - root_vel)
-    pelvis = pelvis + xp.concatenate([shift, xp.zeros(1, shift.dtype)])
-    ankles = ankles + xp.concatenate([anchor, xp.zeros(1, anchor.dtype)])[None, :]
+    (left, right), (thigh, shank), hips = legs
+    kp, kd = row["com_gains"][0], row["com_gains"][1]
+    anchor = _anchor(row, feet_xy, xp)
+    shift = anchor + kp * (row["com"] + anchor - com) + kd * (row["com_vel"] - root_vel)
+    pelvis = row["pelvis"] + xp.concatenate([shift, xp.zeros(1, shift.dtype)])
+    ankles = row["ankles"] + xp.concatenate([anchor, xp.zeros(1, anchor.dtype)])[None, :]
     q = nominal
-    thigh, shank = plan.leg_lengths
-    for foot, leg in enumerate((robot.left_leg, robot.right_leg)):
-        angles = _leg_ik(ankles[foot] - (pelvis + plan.hip_offsets[foot]), thigh, shank, xp)
+    for foot, leg in enumerate((left, right)):
+        angles = _leg_ik(ankles[foot] - (pelvis + hips[foot]), thigh, shank, xp)
         q = q.at[np.asarray(leg)].set(angles) if xp is not np else _set(q, leg, angles)
     return q
 
@@ -313,34 +391,117 @@ def _set(q, index, values):
     return q
 
 
-def walk_control(plan: GaitPlan, robot):
-    """The pre-fall controller that walks ``plan`` (``mjxfall.sim.pre_fall`` signature; no state, no params)."""
+def _legs(robot, dtype=np.float32):
+    (thigh, shank), hips, _ = _check_legs(robot)
+    return (tuple(robot.left_leg), tuple(robot.right_leg)), (thigh, shank), np.asarray(hips, dtype)
+
+
+def next_foothold(row, time, feet_xy, xp=jnp):
+    """Where the gait puts a foot down next: (foot 0 left / 1 right (int32), sole centre (2,) m, present bool).
+
+    ``row`` is the plan at ``time`` (``_sample``). The first planned step that has not landed by ``time``
+    (the swinging foot's target in single support, the coming step in double support), re-anchored as the
+    joint targets are; ``present`` is False once the last step has landed. Pass 1's fall trigger counts it
+    as support a walking robot relies on (``mjxfall.sim.rollout``).
+    """
+    steps = row["footsteps"]
+    later = steps[:, 0] > time + 1e-6
+    k = xp.argmax(later)
+    foot = (k % 2).astype(np.int32) if xp is not np else int(k % 2)
+    centre = steps[k, 1:3] + row["sole_offset"][foot] + _anchor(row, feet_xy, xp)
+    return foot, centre, xp.any(later)
+
+
+def walk_pre_fall(robot, plans) -> PreFall:
+    """The built-in ``"walk"`` pre-fall controller over one or more plans (a walking speed each).
+
+    The plans' tables (:func:`walk_tables`) are stacked into the PreFall's traced parameters with a leading
+    variant axis (``Push.pre_fall_variant`` picks a push's plan; pass 1 hands it to the controller as
+    ``params["variant"]``), so every plan of one timing and step count runs on one compiled program. The
+    controller has a ``next_foothold`` attribute, which pass 1's fall trigger uses.
+    """
+    plans = list(plans)
+    if not plans:
+        raise ValueError("walk: at least one plan")
+    tables = [walk_tables(p, robot) for p in plans]
+    if any(len({t[k].shape for t in tables}) > 1 for k in tables[0]):
+        raise ValueError("walk: the plans differ in timing or step count; the speeds of one sweep share both")
+    stacked = {k: jnp.asarray(np.stack([t[k] for t in tables])) for k in tables[0]}
+    return PreFall(params=stacked, control=_walk_control_of(robot), variants=True)
+
+
+_CONTROLS: dict = {}
+
+
+def _walk_control_of(robot):
+    """The walking controller of a robot, reading its plan from ``params`` (stacked tables and
+    ``params["variant"]``, or one plan's tables). One function object per robot: a pre-fall controller is a
+    static argument, so sweeps of one robot share their compiled programs."""
+    cached = _CONTROLS.get(id(robot))
+    if cached is not None and cached[0] is robot:
+        return cached[1]
+    legs = _legs(robot)
     nominal = np.asarray(robot.nominal_joints, np.float32)
-    last = len(plan.times) - 1
     feet = np.asarray(_foot_bodies(robot))
+    root = int(robot.root_dof_adr)
+
+    def row_of(mjx_data, time, params):
+        dtype = mjx_data.qpos.dtype
+        tables = {k: v for k, v in params.items() if k != "variant"}
+        row = _sample(tables, time, params.get("variant"))
+        return {k: jnp.asarray(v, dtype) for k, v in row.items()}
 
     def control(mjx_model, mjx_data, time, params, state):
         dtype = mjx_data.qpos.dtype
-        index = jnp.clip(jnp.round(time / plan.dt).astype(jnp.int32), 0, last)
+        row = row_of(mjx_data, time, params)
         com = mjx_data.subtree_com[0, :2]
-        root_vel = mjx_data.qvel[int(robot.root_dof_adr):int(robot.root_dof_adr) + 2]
-        feet_xy = mjx_data.xpos[feet, :2]
-        target = _targets(plan, robot, index, com, root_vel, feet_xy, jnp.asarray(nominal, dtype), jnp)
-        qd_target = jnp.asarray(plan.joint_vel, dtype)[index]
-        return pd_ctrl(robot, mjx_data.qpos, mjx_data.qvel, target.astype(dtype), qd_target), state
+        root_vel = mjx_data.qvel[root:root + 2]
+        target = _targets(row, legs, com, root_vel, mjx_data.xpos[feet, :2], jnp.asarray(nominal, dtype), jnp)
+        return pd_ctrl(robot, mjx_data.qpos, mjx_data.qvel, target.astype(dtype), row["joint_vel"]), state
+
+    def foothold(mjx_model, mjx_data, time, params, state):
+        return next_foothold(row_of(mjx_data, time, params), time, mjx_data.xpos[feet, :2])
+
+    control.next_foothold = foothold
+    _CONTROLS[id(robot)] = (robot, control)
+    return control
+
+
+def walk_control(plan: GaitPlan, robot):
+    """The pre-fall controller that walks ``plan`` (``mjxfall.sim.pre_fall`` signature; its ``params`` and
+    ``state`` are ignored: the plan is compiled in). Sweeps use :func:`walk_pre_fall`."""
+    tables = {k: jnp.asarray(v) for k, v in walk_tables(plan, robot).items()}
+    inner = _walk_control_of(robot)
+
+    def control(mjx_model, mjx_data, time, params, state):
+        return inner(mjx_model, mjx_data, time, tables, state)
 
     return control
+
+
+_NUMPY_TABLES: dict = {}
+
+
+def _numpy_tables(plan: GaitPlan, robot) -> dict:
+    """``walk_tables`` in float64, made once per plan."""
+    cached = _NUMPY_TABLES.get(id(plan))
+    if cached is None or cached[0] is not plan:
+        cached = (plan, walk_tables(plan, robot, np.float64))
+        _NUMPY_TABLES[id(plan)] = cached
+    return cached[1]
 
 
 def walk_ctrl_numpy(plan: GaitPlan, robot, data: mujoco.MjData) -> np.ndarray:
     """:func:`walk_control` for MuJoCo C: the ``ctrl`` of the current ``data`` (its ``subtree_com`` as the last
     ``mj_step`` left it), in float64."""
-    index = int(np.clip(np.round(data.time / plan.dt), 0, len(plan.times) - 1))
+    row = _sample(_numpy_tables(plan, robot), data.time, xp=np)
     com = data.subtree_com[0, :2].copy()
     root_vel = data.qvel[int(robot.root_dof_adr):int(robot.root_dof_adr) + 2].copy()
     feet_xy = data.xpos[_foot_bodies(robot), :2].copy()
-    target = _targets(plan, robot, index, com, root_vel, feet_xy, np.asarray(robot.nominal_joints, float), np)
-    return pd_ctrl(robot, data.qpos, data.qvel, target, plan.joint_vel[index])
+    target = _targets(row, _legs(robot, np.float64), com, root_vel, feet_xy, np.asarray(robot.nominal_joints, float),
+                      np)
+    return pd_ctrl(robot, data.qpos, data.qvel, target, row["joint_vel"])
 
 
-__all__ = ["GaitPlan", "plan_walk", "walk_control", "walk_ctrl_numpy"]
+__all__ = ["GaitPlan", "cached_plan", "next_foothold", "plan_walk", "plan_walk_keywords", "walk_control",
+           "walk_ctrl_numpy", "walk_pre_fall", "walk_tables"]

@@ -20,8 +20,10 @@ optional ``[robot]`` (the planner's robot circle and height) and
   the optional jitter of the push axes).
 ``[grid]``
   The push axes: ``directions_deg``, ``forces_n``, ``durations_s``,
-  ``heights_m`` (each a list or ``{start, stop, step}`` with ``stop``
-  excluded; ``heights_m`` empty or absent = the model's CoM height),
+  ``heights_m``, ``push_times_s`` (when each push begins, s; default
+  ``[0]``), ``walk_speeds_mps`` (with ``controller.pre_fall = "walk"``)
+  (each a list or ``{start, stop, step}`` with ``stop`` excluded;
+  ``heights_m`` empty or absent = the model's CoM height),
   ``direction_jitter_deg`` and ``force_jitter_n`` (uniform noise of that
   half-width per push, from ``seed``); ``scenes`` (scene files, whose
   ``[scene]`` table is used, or inline ``{name, reach_factor, objects}``
@@ -34,7 +36,8 @@ optional ``[robot]`` (the planner's robot circle and height) and
 ``[rollout]``
   MJX settings of the validate and oracle tiers: ``horizon_s`` (a fall is
   expected by then), ``max_time_s`` (the hard cap, default ``horizon_s +
-  1.5``: every rollout runs on to rest or to it), the rest test
+  1.5``, counted from the push: every rollout runs on to rest or to the
+  latest push time plus it), the rest test
   ``rest_radius_m``, ``rest_angle_deg``, ``rest_time_s``, the
   standing band ``standing_band`` and ``max_inclination_deg``.
 ``[controller]``
@@ -42,7 +45,9 @@ optional ``[robot]`` (the planner's robot circle and height) and
   paper's full controller), the controller of the validate and oracle
   tiers (``grid.controller_variants`` runs an ablation instead);
   ``pre_fall``: the control before the fall trigger, ``"stand"`` (the
-  default: the joint PD holding the nominal pose) or a function of one's
+  default: the joint PD holding the nominal pose), ``"walk"`` (the built-in
+  gait, ``mjxfall.sim.walking``; ``pre_fall_params`` any of
+  :data:`WALK_PARAMS`; validate and oracle tiers) or a function of one's
   own, ``"module:function"`` or ``"file.py:function"``
   (``mjxfall.sim.pre_fall``), with ``pre_fall_params`` (a table of numbers
   or lists of numbers) as its parameters.
@@ -343,6 +348,8 @@ class GridTable(_Strict):
     forces_n: Axis = Field(default_factory=lambda: [300.0, 450.0])
     durations_s: Axis = Field(default_factory=lambda: [0.1])
     heights_m: Axis = Field(default_factory=list)
+    push_times_s: Axis = Field(default_factory=lambda: [0.0])
+    walk_speeds_mps: Axis = Field(default_factory=list)
     direction_jitter_deg: Annotated[float, Field(ge=0, le=180)] = 0.0
     force_jitter_n: Annotated[float, Field(ge=0)] = 0.0
     scenes: list[Union[str, InlineScene]] = Field(default_factory=lambda: [InlineScene(name="empty")])
@@ -364,10 +371,12 @@ class GridTable(_Strict):
             "forces_n": (lambda v: v > 0, "forces must be > 0 N"),
             "durations_s": (lambda v: 0 < v <= 2.0, "durations must be in (0, 2] s"),
             "heights_m": (lambda v: 0 < v <= 5.0, "heights must be in (0, 5] m"),
+            "push_times_s": (lambda v: 0 <= v <= 60.0, "push times must be in [0, 60] s"),
+            "walk_speeds_mps": (lambda v: 0 < v <= 2.0, "walking speeds must be in (0, 2] m/s"),
         }
         for name, (ok, what) in checks.items():
             values = _axis_values(getattr(self, name))
-            if not values and name != "heights_m":
+            if not values and name not in ("heights_m", "walk_speeds_mps"):
                 raise _FieldError(("grid", name), "empty: the grid needs at least one value")
             for i, v in enumerate(values):
                 if not math.isfinite(v) or not ok(v):
@@ -487,8 +496,10 @@ class ResolvedSweepTable(_Strict):
 
 
 class ResolvedGrid(_Strict):
-    """The push axes expanded to values (deg, N, s, m; ``heights_m`` empty: each model's CoM height), the
-    jitter half-widths (deg, N) and the controller variants (empty: ``controller.variant``, no column)."""
+    """The push axes expanded to values (deg, N, s, m; ``heights_m`` empty: each model's CoM height; push
+    times s; walking speeds m/s, empty unless ``controller.pre_fall = "walk"``), the jitter half-widths
+    (deg, N) and the controller variants (empty: ``controller.variant``, no column). The gait axes are left
+    out of the JSON while they hold their defaults, so sweeps that do not set them keep their identity."""
 
     directions_deg: tuple[float, ...]
     forces_n: tuple[float, ...]
@@ -497,12 +508,24 @@ class ResolvedGrid(_Strict):
     direction_jitter_deg: float
     force_jitter_n: float
     controller_variants: tuple[str, ...]
+    push_times_s: tuple[float, ...] = (0.0,)
+    walk_speeds_mps: tuple[float, ...] = ()
+
+    @model_serializer(mode="wrap")
+    def _without_default_gait(self, handler):
+        data = handler(self)
+        if tuple(self.push_times_s) == (0.0,):
+            data.pop("push_times_s", None)
+        if not self.walk_speeds_mps:
+            data.pop("walk_speeds_mps", None)
+        return data
 
     @property
     def n_pushes(self) -> int:
-        """Pushes per (model, scene, planner variant): directions x forces x durations x heights."""
+        """Pushes per (model, scene, planner variant): directions x forces x durations x heights x push times
+        x walking speeds."""
         return (len(self.directions_deg) * len(self.forces_n) * len(self.durations_s)
-                * max(1, len(self.heights_m)))
+                * max(1, len(self.heights_m)) * len(self.push_times_s) * max(1, len(self.walk_speeds_mps)))
 
 
 class ResolvedModel(_Strict):
@@ -706,7 +729,15 @@ def _resolve_controller(path: pathlib.Path, table: ControllerTable, base: pathli
     from mjxfall.sim.pre_fall import STAND, PreFallError, load_pre_fall, source_sha256
 
     sha = None
-    if table.pre_fall != STAND:
+    if table.pre_fall == WALK:
+        unknown = sorted(set(table.pre_fall_params) - set(WALK_PARAMS))
+        if unknown:
+            raise ConfigError(f"{path}: controller.pre_fall_params.{unknown[0]}: 'walk' takes "
+                              f"{', '.join(WALK_PARAMS)}")
+        for key, value in table.pre_fall_params.items():
+            if isinstance(value, list):
+                raise ConfigError(f"{path}: controller.pre_fall_params.{key}: must be a number (got a list)")
+    elif table.pre_fall != STAND:
         try:
             _, source = load_pre_fall(table.pre_fall, base)
         except PreFallError as exc:
@@ -717,13 +748,18 @@ def _resolve_controller(path: pathlib.Path, table: ControllerTable, base: pathli
     return ResolvedController(**table.model_dump(), pre_fall_sha256=sha)
 
 
-def pre_fall_of(config: "ResolvedSweep"):
-    """The ``PreFall`` of a resolved config (None for ``"stand"``), its source found again and sha256-checked."""
+def pre_fall_of(config: "ResolvedSweep", robot):
+    """The ``PreFall`` of a resolved config for a robot (None for ``"stand"``; the gait's plans for
+    ``"walk"``), a user's controller found again and sha256-checked."""
     from mjxfall.sim.pre_fall import STAND, PreFallError, load_pre_fall, make_pre_fall, source_sha256
 
     c = config.controller
     if c.pre_fall == STAND:
         return None
+    if c.pre_fall == WALK:
+        from mjxfall.sim.walking import walk_pre_fall
+
+        return walk_pre_fall(robot, walk_plans(config, robot))
     base = pathlib.Path(config.source).resolve().parent if config.source else pathlib.Path.cwd()
     try:
         control, source = load_pre_fall(c.pre_fall, base)
@@ -733,6 +769,64 @@ def pre_fall_of(config: "ResolvedSweep"):
         raise ConfigError(f"{config.source or 'config'}: controller.pre_fall: {c.pre_fall!r} has changed since the "
                           f"dataset was made (sha256 {str(c.pre_fall_sha256)[:12]})")
     return make_pre_fall(control, c.pre_fall_params)
+
+
+#: The built-in walking pre-fall controller (``mjxfall.sim.walking``) and the parameters it takes
+#: (``plan_walk``'s keywords).
+WALK = "walk"
+WALK_PARAMS = ("step_length", "single_support_s", "double_support_s", "n_steps", "lift_height", "com_kp", "com_kd")
+#: Walking: the cap must leave this long after the gait's end, s, for a walk that recovered to come to rest.
+GAIT_REST_S = 1.0
+
+
+def walk_speeds(config) -> list[float]:
+    """The walking speeds of a ``"walk"`` sweep (a ResolvedSweep or ResolvedConfig), m/s, one per plan:
+    ``grid.walk_speeds_mps``, or the one that ``step_length`` and the phase times give."""
+    from mjxfall.sim.walking import plan_walk_keywords
+
+    kw = plan_walk_keywords(config.controller.pre_fall_params)
+    period = kw["single_support_s"] + kw["double_support_s"]
+    return list(config.grid.walk_speeds_mps) or [kw["step_length"] / period]
+
+
+def walk_plans(config, robot) -> list:
+    """The gait plans of a ``"walk"`` sweep for one robot, one per walking speed (step length = speed x step
+    period), made once per process."""
+    from mjxfall.sim.walking import cached_plan, plan_walk_keywords
+
+    kw = plan_walk_keywords(config.controller.pre_fall_params)
+    period = kw["single_support_s"] + kw["double_support_s"]
+    return [cached_plan(robot, **{**kw, "step_length": round(v * period, 9)}) for v in walk_speeds(config)]
+
+
+def _check_gait(path, config: ResolvedConfig, spec_paths) -> None:
+    """The gait axes against the pre-fall controller and the rollout cap (one-line ConfigErrors)."""
+    g, c = config.grid, config.controller
+    if c.pre_fall != WALK:
+        if g.walk_speeds_mps:
+            raise ConfigError(f"{path}: grid.walk_speeds_mps: needs controller.pre_fall = 'walk' (got "
+                              f"{c.pre_fall!r})")
+        return
+    if config.sweep.tier == "plan":
+        raise ConfigError(f"{path}: controller.pre_fall: 'walk' needs the validate or oracle tier (the plan tier's "
+                          f"push model is a standing robot)")
+    if g.walk_speeds_mps and "step_length" in c.pre_fall_params:
+        raise ConfigError(f"{path}: controller.pre_fall_params.step_length: set either it or grid.walk_speeds_mps "
+                          f"(the step length is speed x step period)")
+    from mjxfall.robot import load_robot
+
+    for i, spec in enumerate(spec_paths):
+        try:
+            plans = walk_plans(config, load_robot(None, spec))
+        except ValueError as exc:
+            raise ConfigError(f"{path}: controller.pre_fall: model {config.models[i].name!r}: {exc}") from None
+        end = float(plans[0].footsteps[-1, 0])
+        cap = min(g.push_times_s) + config.rollout.max_time_s
+        if cap < end + GAIT_REST_S:
+            raise ConfigError(f"{path}: rollout.max_time_s: the gait's last step lands at {end:.2f} s, so a walk that "
+                              f"recovers from the earliest push ({min(g.push_times_s):g} s) comes to rest after "
+                              f"{end + GAIT_REST_S:.2f} s; make max_time_s at least "
+                              f"{end + GAIT_REST_S - min(g.push_times_s):.2f} s (got {config.rollout.max_time_s:g})")
 
 
 def _resolve_scene(path: pathlib.Path, item, index: int, base: pathlib.Path) -> ResolvedScene:
@@ -836,6 +930,8 @@ def load_sweep(path: str | pathlib.Path, tier: Optional[str] = None) -> Resolved
         direction_jitter_deg=g.direction_jitter_deg,
         force_jitter_n=g.force_jitter_n,
         controller_variants=g.controller_variants,
+        push_times_s=_axis_values(g.push_times_s),
+        walk_speeds_mps=_axis_values(g.walk_speeds_mps),
     )
     config = ResolvedConfig(
         format=1,
@@ -848,6 +944,7 @@ def load_sweep(path: str | pathlib.Path, tier: Optional[str] = None) -> Resolved
         rollout=spec.rollout.resolved(),
         controller=_resolve_controller(path, spec.controller, base),
     )
+    _check_gait(path, config, [p for _, p in found])
     if config.n_scenarios > MAX_PUSHES:
         raise ConfigError(f"{path}: grid: {config.n_scenarios} pushes is more than the limit of {MAX_PUSHES}; "
                           f"split the sweep")
@@ -899,10 +996,14 @@ __all__ = [
     "SceneObject",
     "SweepFile",
     "TIERS",
+    "WALK",
+    "WALK_PARAMS",
     "load_scene",
     "load_sweep",
     "make_resolved",
     "model_spec_path",
+    "walk_plans",
+    "walk_speeds",
     "read_toml",
     "validate",
 ]

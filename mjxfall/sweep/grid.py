@@ -1,8 +1,8 @@
 """The grid of a resolved sweep, cut into independent, idempotent shards (DESIGN 8).
 
 The scenarios are the product model x scene x planner variant x pushes,
-pushes being direction x force x duration x height (that order, the last
-fastest). ``push_id`` numbers the scenarios in this order. A shard is one
+pushes being direction x force x duration x height x push time (x walking
+speed, with ``controller.pre_fall = "walk"``) (that order, the last fastest). ``push_id`` numbers the scenarios in this order. A shard is one
 (model, scene, variant) and a run of at most ``chunk_size`` consecutive
 pushes; its id and file name follow from the config alone, so any process
 can run any shard and the dataset does not depend on who ran what.
@@ -14,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from mjxfall.sweep.config import ResolvedSweep
+from mjxfall.sweep.config import WALK, ResolvedSweep, walk_speeds
 from mjxfall.sweep.plan_tier import PushGrid
 
 
@@ -59,10 +59,12 @@ class Shard:
 
 
 def push_grid(config: ResolvedSweep, model: int = 0) -> PushGrid:
-    """The push axes of a resolved config for one model (heights default to its CoM height), jittered."""
+    """The push axes of a resolved config for one model (heights default to its CoM height), jittered; with
+    ``"walk"`` each push's ``variant`` is its walking speed's index (``config.walk_speeds``)."""
     g = config.grid
     heights = g.heights_m or [config.models[model].com_height_m]
-    grid = PushGrid.product(g.directions_deg, g.forces_n, g.durations_s, heights)
+    n_variants = len(walk_speeds(config)) if config.controller.pre_fall == WALK else None
+    grid = PushGrid.product(g.directions_deg, g.forces_n, g.durations_s, heights, g.push_times_s, n_variants)
     jd, jf = float(g.direction_jitter_deg), float(g.force_jitter_n)
     if jd > 0 or jf > 0:
         rng = np.random.default_rng(int(config.sweep.seed))

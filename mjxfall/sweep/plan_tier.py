@@ -32,36 +32,56 @@ class PushGrid:
 
     Attributes:
       direction_deg, force_n, duration_s, height_m: (P,) float arrays.
+      start_s: (P,) when each push begins, s (all 0: from standing at rest).
+      variant: (P,) int, the pre-fall controller's parameter set of each
+        push (a walking speed), or None when the controller has one.
     """
 
     direction_deg: np.ndarray
     force_n: np.ndarray
     duration_s: np.ndarray
     height_m: np.ndarray
+    start_s: Optional[np.ndarray] = None
+    variant: Optional[np.ndarray] = None
 
     @classmethod
-    def product(cls, directions_deg, forces_n, durations_s, heights_m) -> "PushGrid":
-        axes = np.meshgrid(
-            np.asarray(directions_deg, float),
-            np.asarray(forces_n, float),
-            np.asarray(durations_s, float),
-            np.asarray(heights_m, float),
-            indexing="ij",
-        )
-        return cls(*(a.ravel() for a in axes))
+    def product(cls, directions_deg, forces_n, durations_s, heights_m, start_s=(0.0,),
+                n_variants: Optional[int] = None) -> "PushGrid":
+        """Directions x forces x durations x heights x push times (x variants), the last fastest."""
+        axes = [np.asarray(directions_deg, float), np.asarray(forces_n, float), np.asarray(durations_s, float),
+                np.asarray(heights_m, float), np.asarray(start_s, float)]
+        if n_variants is not None:
+            axes.append(np.arange(int(n_variants)))
+        mesh = [a.ravel() for a in np.meshgrid(*axes, indexing="ij")]
+        variant = mesh[5].astype(np.int32) if n_variants is not None else None
+        return cls(*mesh[:5], variant=variant)
 
     def __len__(self) -> int:
         return int(self.direction_deg.shape[0])
 
+    @property
+    def timed(self) -> bool:
+        """The pushes carry start times and variants (a push during a gait, or after standing a while)."""
+        return self.variant is not None or (self.start_s is not None and bool(np.any(self.start_s != 0)))
+
     def pushes(self, lo: int, hi: int, pad_to: int) -> Push:
-        """Rows [lo, hi) as a batched Push, padded by repeating the last row to ``pad_to``."""
+        """Rows [lo, hi) as a batched Push, padded by repeating the last row to ``pad_to``.
+
+        ``start`` and ``pre_fall_variant`` are set only when the grid has them (:attr:`timed`): pushes from
+        standing at rest keep the pytree, and so the compiled programs, they always had.
+        """
         index = np.arange(lo, lo + pad_to).clip(max=hi - 1)
         f32 = lambda a: jnp.asarray(a[index], jnp.float32)  # noqa: E731
+        timed = self.timed
+        start = self.start_s if self.start_s is not None else np.zeros(len(self))
+        variant = self.variant if self.variant is not None else np.zeros(len(self), np.int32)
         return Push(
             direction=f32(np.deg2rad(self.direction_deg)),
             force=f32(self.force_n),
             duration=f32(self.duration_s),
             height=f32(self.height_m),
+            start=f32(start) if timed else None,
+            pre_fall_variant=jnp.asarray(variant[index], jnp.int32) if timed else None,
         )
 
 
@@ -85,7 +105,7 @@ def planner_columns(plan, active, control_time) -> dict:
     Args:
       plan: a batched ``Plan`` (host arrays). active: (B,) bool, the rows
         with a plan (a fall or control trigger). control_time: (B,) s, the
-        control trigger time from the push start (predicted times are
+        control trigger time from the rollout start (predicted times are
         relative to it).
     """
     cands = plan.candidates
@@ -141,6 +161,7 @@ def plans_to_frame(result: PushPlan, count: int) -> pd.DataFrame:
             "push_force_n": push.force.astype(np.float64),
             "push_duration_s": push.duration.astype(np.float64),
             "push_height_m": push.height.astype(np.float64),
+            "push_time_s": (np.zeros(count) if push.start is None else push.start).astype(np.float64),
             **plan_tier_columns(result, count),
         }
     )

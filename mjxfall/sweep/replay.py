@@ -31,7 +31,7 @@ class Replay:
 
     Attributes:
       push_id: the row replayed. variant: the controller variant of the controller run.
-      times: (F,) s, the frame times from the push start.
+      times: (F,) s, the frame times from the start of the rollout.
       baseline_qpos: (F, nq) pass 1 (no controller), every frame.
       controller_qpos: (F, nq) pass 1 up to the control trigger, then pass 2
         (the controller), on the same frame times (the last state repeated

@@ -34,7 +34,7 @@ import pandas as pd
 from mjxfall.kernels.push import plan_push
 from mjxfall.sim import program_memory
 from mjxfall.sim.outcomes import STATUS_LABELS
-from mjxfall.sweep.config import ConfigError, ResolvedSweep, model_spec_path
+from mjxfall.sweep.config import WALK, ConfigError, ResolvedSweep, model_spec_path
 from mjxfall.sweep.devices import enable_compilation_cache, rollout_slots, shard_batch
 from mjxfall.sweep.grid import Shard, first_push_id, push_grid
 from mjxfall.sweep.plan_tier import STRATEGY_LABELS as LABELS
@@ -142,7 +142,8 @@ def rollout_config(config: ResolvedSweep, robot, planner, **record):
     """The RolloutConfig of a resolved sweep's ``[rollout]`` table for one robot and planner variant.
 
     Its ``slots`` are ``devices.rollout_slots`` of the chunk (no refill where ``record`` asks for paths); its
-    ``pre_fall`` the sweep's ``[controller] pre_fall`` (``config.pre_fall_of``).
+    ``pre_fall`` the sweep's ``[controller] pre_fall`` (``config.pre_fall_of``). ``max_time_s`` counts from
+    the push: the cap is the latest push time plus it.
     """
     from mjxfall.sim.rollout import make_rollout_config
     from mjxfall.sweep.config import pre_fall_of
@@ -151,7 +152,7 @@ def rollout_config(config: ResolvedSweep, robot, planner, **record):
     return make_rollout_config(
         robot.mj_model.opt.timestep,
         horizon=r.horizon_s,
-        max_time=r.max_time_s,
+        max_time=r.max_time_s + max(config.grid.push_times_s),
         rest_radius=r.rest_radius_m,
         rest_angle_deg=r.rest_angle_deg,
         rest_time=r.rest_time_s,
@@ -159,7 +160,7 @@ def rollout_config(config: ResolvedSweep, robot, planner, **record):
         max_inclination_deg=r.max_inclination_deg,
         planner=planner,
         slots=0 if record else rollout_slots(config.chunk_size),
-        pre_fall=pre_fall_of(config),
+        pre_fall=pre_fall_of(config, robot),
         **record,
     )
 
@@ -237,7 +238,40 @@ def _push_columns(grid, lo, hi) -> dict:
         "push_force_n": grid.force_n[lo:hi].astype(np.float64),
         "push_duration_s": grid.duration_s[lo:hi].astype(np.float64),
         "push_height_m": grid.height_m[lo:hi].astype(np.float64),
+        "push_time_s": (np.zeros(hi - lo) if grid.start_s is None else grid.start_s[lo:hi]).astype(np.float64),
     }
+
+
+#: ``support_at_push`` labels by [left, right] contact.
+SUPPORT_LABELS = {(True, True): "double", (True, False): "left", (False, True): "right", (False, False): "none"}
+
+
+def support_labels(contact) -> np.ndarray:
+    """(B,) "double" | "left" | "right" | "none" of (B, 2) [left, right] soles on the floor."""
+    contact = np.asarray(contact, bool).reshape(-1, 2)
+    return np.array([SUPPORT_LABELS[(bool(a), bool(b))] for a, b in contact], dtype=object)
+
+
+def gait_columns(config: ResolvedSweep, robot, grid, lo: int, hi: int) -> dict:
+    """The ``"walk"`` sweep's columns of pushes [lo, hi): the walking speed and where the gait's next footstep
+    would have been (the plan's first step landing after the push begins: foot, sole centre, world x-y)."""
+    from mjxfall.sweep.config import walk_plans, walk_speeds
+
+    speeds = np.asarray(walk_speeds(config), np.float64)
+    plans = walk_plans(config, robot)
+    sole = np.asarray(robot.sole_pos, np.float64)[:, :2]
+    variant = grid.variant[lo:hi]
+    start = grid.start_s[lo:hi]
+    x, y, foot = np.full(hi - lo, np.nan), np.full(hi - lo, np.nan), np.full(hi - lo, "", dtype=object)
+    for i, (v, t) in enumerate(zip(variant, start)):
+        steps = plans[int(v)].footsteps
+        later = np.flatnonzero(steps[:, 0] > t + 1e-6)
+        if later.size:
+            k = int(later[0])
+            x[i], y[i] = steps[k, 1:3] + sole[k % 2]
+            foot[i] = ("left", "right")[k % 2]
+    return {"walk_speed_mps": speeds[variant], "gait_next_step_foot": foot, "gait_next_step_x_m": x,
+            "gait_next_step_y_m": y}
 
 
 def validate_rows(val, count: int, names: list[str], bodies: list[str]) -> dict:
@@ -254,6 +288,9 @@ def validate_rows(val, count: int, names: list[str], bodies: list[str]) -> dict:
         "control_triggered": trig,
         "control_trigger_time_s": np.where(trig, control_time, np.nan),
         "steady": steady.astype(bool) & trig,
+        "support_at_push": support_labels(np.asarray(val.pass1.contact_at_push)[:count]),
+        "support_at_control": np.where(trig, support_labels(np.asarray(val.pass1.planner_state.in_contact)[:count]),
+                                       ""),
     }
     cols.update(planner_columns(plan, trig, control_time))
     cols.update(_outcome_columns("baseline", base, names, bodies))
@@ -336,6 +373,7 @@ def compute_shard(config: ResolvedSweep, shard: Shard,
         batched = _place(jnp.broadcast_to(jnp.asarray(objects), (size,) + objects.shape))
         rollout_config = ctx.rollout_configs[shard.variant]
         variants, as_column = controller_variants(config)
+        gait = gait_columns(config, ctx.robot, grid, shard.lo, shard.hi) if config.controller.pre_fall == WALK else {}
         on_stage(f"MJX validation ({n} pushes: pass 1, the planner, pass 2 of {', '.join(variants)})")
         vals = validate_variants(ctx.mx, ctx.robot, pushes, batched, rollout_config, planner, ctx.params,
                                  variants=tuple(variants))
@@ -360,9 +398,10 @@ def compute_shard(config: ResolvedSweep, shard: Shard,
             start_id = first_push_id(config, shard)
             ids = np.repeat(np.arange(start_id, start_id + n, dtype=np.int64), len(variants))
             push_cols = {k: np.repeat(v, len(variants)) for k, v in _push_columns(grid, shard.lo, shard.hi).items()}
+            push_cols.update({k: np.repeat(v, len(variants)) for k, v in gait.items()})
             return pd.DataFrame({"push_id": ids, "shard": np.full(len(ids), shard.id, dtype=object), **push_cols,
                                  **cols})
-        cols = per_variant[0]
+        cols = {**per_variant[0], **gait}
     start_id = first_push_id(config, shard)
     frame = pd.DataFrame(
         {
