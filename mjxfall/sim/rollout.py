@@ -2,9 +2,9 @@
 
 ``pass1`` simulates a batch of pushes on the whole-body robot in MJX, from the
 nominal pose at rest (the pre-fall controller, standing or a gait, runs
-until each push begins at ``Push.start``), in one jitted scan of 5 ms steps vmapped over
-environments, run in segments that stop once every environment is finished
-(``mjxfall.sim.segments``):
+until each push begins at ``Push.start``), in one jitted scan of 5 ms steps
+vmapped over environments, run in segments that stop once every environment
+is finished (``mjxfall.sim.segments``):
 
 1. **Push**: a horizontal force (``Push.direction`` rad, ``Push.force`` N)
    on the trunk body through ``xfrc_applied`` during the steps that start

@@ -2,7 +2,8 @@
 
 The scenarios are the product model x scene x planner variant x pushes,
 pushes being direction x force x duration x height x push time (x walking
-speed, with ``controller.pre_fall = "walk"``) (that order, the last fastest). ``push_id`` numbers the scenarios in this order. A shard is one
+speed, with ``controller.pre_fall = "walk"``), in that order, the last
+fastest. ``push_id`` numbers the scenarios in this order. A shard is one
 (model, scene, variant) and a run of at most ``chunk_size`` consecutive
 pushes; its id and file name follow from the config alone, so any process
 can run any shard and the dataset does not depend on who ran what.
