@@ -20,7 +20,10 @@ traced: one compiled program serves them all) and measures, per setting:
 The figures are ``mjxfall.report.tables.trigger_stats``'s. Prints a
 table and writes JSON (default ``out/fall_trigger.json``).
 
-    .venv/bin/python scripts/fall_trigger.py [--margins 0 0.01 0.02 0.04] [--limits 30]
+    .venv/bin/python scripts/fall_trigger.py [--margins 0 0.01 0.02 0.04] [--limits 30] [--confirm-times 0 0.04]
+
+``--confirm-times`` asks the trigger's condition to hold that long (s) in a
+row before it fires (``make_rollout_config(fall_confirm_time=...)``).
 """
 
 from __future__ import annotations
@@ -82,6 +85,8 @@ def main(argv=None) -> int:
     ap.add_argument("--spec", default=str(ROOT / "models" / "asimo_like.toml"))
     ap.add_argument("--scene", default=str(ROOT / "sweeps" / "figure1_scene.toml"))
     ap.add_argument("--margins", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.03, 0.05, 0.06, 0.08], help="m")
+    ap.add_argument("--confirm-times", type=float, nargs="+", default=[0.0],
+                    help="s the trigger's condition must hold before it fires (each compiles its own pass 1)")
     ap.add_argument("--limits", type=float, nargs="+", default=None,
                     help="inclination limits, deg (default: the planner's)")
     ap.add_argument("--directions", type=int, default=36)
@@ -113,22 +118,23 @@ def main(argv=None) -> int:
 
     rows = []
     print(f"{n} pushes; pass 1 per setting (the first includes the compile)")
-    print(f"{'margin m':>9} {'incl deg':>9} {'triggers':>9} {'false':>6} {'false %':>8} {'caught':>7} {'delayed':>8} "
-          f"{'missed':>7} {'falls':>6} {'lead med s':>11} {'lead p10 s':>11} {'wall s':>7}")
-    for limit in limits:
-        for margin in args.margins:
-            planner = base.replace(fall_margin=jnp.float32(margin), inclination_limit=jnp.float32(math.radians(limit)))
-            config = rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=args.horizon, planner=planner)
-            t0 = time.perf_counter()
-            p1 = jax.tree.map(np.asarray, rollout.pass1(mx, robot, pushes, objects, config))
-            wall = time.perf_counter() - t0
-            row = trigger_row(p1, margin, limit)
-            row["wall_s"] = wall
-            rows.append(row)
-            print(f"{margin:9.3f} {limit:9.1f} {row['triggers']:9d} {row['false_alarms']:6d} "
-                  f"{row['false_alarm_pct']:8.1f} {row['false_caught']:7d} {row['false_delayed']:8d} "
-                  f"{row['missed_falls']:7d} {row['baseline_falls']:6d} {row['lead_median_s']:11.3f} "
-                  f"{row['lead_p10_s']:11.3f} {wall:7.1f}")
+    print(f"{'confirm s':>9} {'margin m':>9} {'incl deg':>9} {'triggers':>9} {'false':>6} {'false %':>8} "
+          f"{'caught':>7} {'delayed':>8} {'missed':>7} {'falls':>6} {'lead med s':>11} {'lead p10 s':>11} {'wall s':>7}")
+    for confirm, limit, margin in ((c, lim, m) for c in args.confirm_times for lim in limits for m in args.margins):
+        planner = base.replace(fall_margin=jnp.float32(margin), inclination_limit=jnp.float32(math.radians(limit)))
+        config = rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=args.horizon, planner=planner,
+                                             fall_confirm_time=confirm)
+        t0 = time.perf_counter()
+        p1 = jax.tree.map(np.asarray, rollout.pass1(mx, robot, pushes, objects, config))
+        wall = time.perf_counter() - t0
+        row = trigger_row(p1, margin, limit)
+        row["confirm_s"] = confirm
+        row["wall_s"] = wall
+        rows.append(row)
+        print(f"{confirm:9.3f} {margin:9.3f} {limit:9.1f} {row['triggers']:9d} {row['false_alarms']:6d} "
+              f"{row['false_alarm_pct']:8.1f} {row['false_caught']:7d} {row['false_delayed']:8d} "
+              f"{row['missed_falls']:7d} {row['baseline_falls']:6d} {row['lead_median_s']:11.3f} "
+              f"{row['lead_p10_s']:11.3f} {wall:7.1f}")
     path = pathlib.Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")

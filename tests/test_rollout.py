@@ -512,3 +512,37 @@ def test_restart_data_rebuilds_the_latched_state(mx, empty):
     np.testing.assert_array_equal(np.asarray(dx.qvel), empty.latched.qvel[e])
     np.testing.assert_array_equal(np.asarray(dx.qacc_warmstart), empty.latched.qacc_warmstart[e])
     assert float(dx.time) == pytest.approx(float(empty.control_time[e]), abs=1e-6)
+
+
+def test_a_confirmation_window_delays_the_fall_trigger_by_its_steps(robot, mx):
+    """``fall_confirm_time``: the fall trigger fires once its condition has held that long in a row. One pass-1
+    controller step, repeated on a state whose capture point is far outside the soles (the trunk moving at
+    1 m/s): it fires at the first step without a window and at the fifth with 0.02 s (4 steps of 5 ms more);
+    a step where the condition fails starts the count again."""
+    d = mujoco.MjData(robot.mj_model)
+    d.qpos[:] = robot.nominal_qpos
+    d.qvel[int(robot.root_dof_adr)] = 1.0
+    mujoco.mj_forward(robot.mj_model, d)
+    moving = mjx.put_data(robot.mj_model, d)
+    d.qvel[:] = 0.0
+    mujoco.mj_forward(robot.mj_model, d)
+    still = mjx.put_data(robot.mj_model, d)
+    dt = float(robot.mj_model.opt.timestep)
+    push = Push(direction=jnp.float32(0.0), force=jnp.float32(0.0), duration=jnp.float32(0.1),
+                height=jnp.float32(np.nan))
+
+    def fired_at(confirm_time, states):
+        config = rollout.make_rollout_config(dt, fall_confirm_time=confirm_time)
+        step = jax.jit(lambda dx, ctl: rollout._controller(mx, dx, ctl, robot, config, dt, push)[0])
+        ctl = rollout._initial_controller(robot, config.planner.collinear_window)
+        for k, dx in enumerate(states):
+            ctl = step(dx, ctl)
+            if bool(ctl.fall_triggered):
+                return k
+        return None
+
+    assert rollout.make_rollout_config(dt, fall_confirm_time=0.02).fall_confirm_steps == 5
+    assert fired_at(0.0, [moving] * 8) == 0
+    assert fired_at(0.02, [moving] * 8) == 4
+    assert fired_at(0.02, [moving, moving, moving, still] + [moving] * 8) == 8
+    assert fired_at(0.02, [still] * 8) is None

@@ -127,6 +127,8 @@ class RolloutConfig:
       pre_fall: the controller before the fall trigger
         (``mjxfall.sim.pre_fall.PreFall``); None is the built-in ``"stand"``,
         the joint PD holding the nominal pose.
+      fall_confirm_steps: the fall trigger fires once its condition has held
+        this many steps in a row (static; 1: at once, the default).
     """
 
     planner: PlannerConfig
@@ -147,6 +149,7 @@ class RolloutConfig:
     segment_steps: int = _struct.static_field(default=SEGMENT_STEPS)
     slots: int = _struct.static_field(default=0)
     pre_fall: Optional[PreFall] = None
+    fall_confirm_steps: int = _struct.static_field(default=1)
 
 
 def refill_slots(config: RolloutConfig, batch: int) -> int:
@@ -197,6 +200,7 @@ def make_rollout_config(
     segment_steps: int = SEGMENT_STEPS,
     slots: int = 0,
     pre_fall: Optional[PreFall] = None,
+    fall_confirm_time: float = 0.0,
 ) -> RolloutConfig:
     """A RolloutConfig in user units (s, deg, m) for a model of the given time step (s).
 
@@ -205,7 +209,9 @@ def make_rollout_config(
     ``segment_steps`` >= ``max_time / timestep`` runs the whole cap as one
     scan, with no early stop; ``slots`` (0: the whole batch) is how many
     environments a batch runs through side by side (``refill_slots``);
-    ``pre_fall`` the controller before the fall trigger (None: ``"stand"``).
+    ``pre_fall`` the controller before the fall trigger (None: ``"stand"``);
+    ``fall_confirm_time`` (s) how long the fall trigger's condition must hold
+    before it fires (0: at once).
     """
     planner = default_planner_config() if planner is None else planner
     max_time = horizon + CAP_BEYOND_HORIZON if max_time is None else max_time
@@ -232,6 +238,7 @@ def make_rollout_config(
         segment_steps=max(1, int(segment_steps)),
         slots=max(0, int(slots)),
         pre_fall=pre_fall,
+        fall_confirm_steps=1 + max(0, int(round(fall_confirm_time / timestep))),
     )
 
 
@@ -257,6 +264,8 @@ class ControllerState:
       pushed: bool, the push has begun.
       contact_at_push: (2,) bool, [left, right] soles on the floor at the
         first step of the push (the gait's support phase then).
+      trigger_run: int32, steps in a row the fall trigger's condition has
+        held (``RolloutConfig.fall_confirm_steps``).
     """
 
     fall_triggered: jax.Array
@@ -272,6 +281,7 @@ class ControllerState:
     pre_fall_state: Any = None
     pushed: Optional[jax.Array] = None
     contact_at_push: Optional[jax.Array] = None
+    trigger_run: Optional[jax.Array] = None
 
 
 @_struct.dataclass
@@ -452,6 +462,9 @@ def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config:
     params = None if config.pre_fall is None else config.pre_fall.params_for(push.pre_fall_variant)
     polygon, mask = _fall_support(m, dx, ctl, robot, config, params, centres, yaws, contact)
     trig = fall_trigger(cp, polygon, mask, pc.fall_margin, incl, pc.inclination_limit)
+    trigger_run = jnp.where(trig, ctl.trigger_run + 1, 0).astype(jnp.int32)
+    if config.fall_confirm_steps > 1:
+        trig = trigger_run >= config.fall_confirm_steps
     push_now = ~ctl.pushed & (t >= push_start(push) - 0.5 * dt)
     contact_at_push = jnp.where(push_now, contact, ctl.contact_at_push)
     q = dx.qpos[robot.qpos_adr]
@@ -501,6 +514,7 @@ def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config:
         pre_fall_state=pre_fall_state,
         pushed=ctl.pushed | push_now,
         contact_at_push=contact_at_push,
+        trigger_run=trigger_run,
     )
     return new, ctrl, fired, com, state
 
@@ -616,6 +630,7 @@ def _initial_controller(robot, window: int, dtype=jnp.float32, pre_fall_state=No
         pre_fall_state=pre_fall_state,
         pushed=jnp.zeros((), bool),
         contact_at_push=jnp.zeros((2,), bool),
+        trigger_run=jnp.zeros((), jnp.int32),
     )
 
 
