@@ -301,17 +301,22 @@ def plan_walk_keywords(params: dict) -> dict:
     return out
 
 
-_PLANS: dict = {}
+_MEMO: dict = {}
+
+
+def _memo(kind: str, owner, key, make):
+    """``make()`` once per process for each (kind, owner, key), the owner compared by identity (the cache keeps
+    it alive, so its id is not reused)."""
+    hit = _MEMO.get((kind, id(owner), key))
+    if hit is None or hit[0] is not owner:
+        hit = (owner, make())
+        _MEMO[(kind, id(owner), key)] = hit
+    return hit[1]
 
 
 def cached_plan(robot, **keywords) -> GaitPlan:
     """:func:`plan_walk` of a robot, made once per process for each set of keywords."""
-    key = (id(robot), tuple(sorted(keywords.items())))
-    cached = _PLANS.get(key)
-    if cached is None or cached[0] is not robot:
-        cached = (robot, plan_walk(robot, **keywords))
-        _PLANS[key] = cached
-    return cached[1]
+    return _memo("plan", robot, tuple(sorted(keywords.items())), lambda: plan_walk(robot, **keywords))
 
 
 #: The plan's per-sample arrays (T, ...), indexed every step; the rest of :func:`walk_tables` is constants.
@@ -430,16 +435,14 @@ def walk_pre_fall(robot, plans) -> PreFall:
     return PreFall(params=stacked, control=_walk_control_of(robot), variants=True)
 
 
-_CONTROLS: dict = {}
-
-
 def _walk_control_of(robot):
     """The walking controller of a robot, reading its plan from ``params`` (stacked tables and
     ``params["variant"]``, or one plan's tables). One function object per robot: a pre-fall controller is a
     static argument, so sweeps of one robot share their compiled programs."""
-    cached = _CONTROLS.get(id(robot))
-    if cached is not None and cached[0] is robot:
-        return cached[1]
+    return _memo("control", robot, None, lambda: _make_walk_control(robot))
+
+
+def _make_walk_control(robot):
     legs = _legs(robot)
     nominal = np.asarray(robot.nominal_joints, np.float32)
     feet = np.asarray(_foot_bodies(robot))
@@ -463,7 +466,6 @@ def _walk_control_of(robot):
         return next_foothold(row_of(mjx_data, time, params), time, mjx_data.xpos[feet, :2])
 
     control.next_foothold = foothold
-    _CONTROLS[id(robot)] = (robot, control)
     return control
 
 
@@ -479,16 +481,17 @@ def walk_control(plan: GaitPlan, robot):
     return control
 
 
-_NUMPY_TABLES: dict = {}
-
-
 def _numpy_tables(plan: GaitPlan, robot) -> dict:
     """``walk_tables`` in float64, made once per plan."""
-    cached = _NUMPY_TABLES.get(id(plan))
-    if cached is None or cached[0] is not plan:
-        cached = (plan, walk_tables(plan, robot, np.float64))
-        _NUMPY_TABLES[id(plan)] = cached
-    return cached[1]
+    return _memo("numpy tables", plan, None, lambda: walk_tables(plan, robot, np.float64))
+
+
+def planned_next_footstep(plan: GaitPlan, robot, time: float):
+    """:func:`next_foothold` as planned, on the host: (foot 0 left / 1 right, sole centre (2,) m, world x-y) of
+    the first step landing after ``time``, or None after the last step."""
+    row = _sample(_numpy_tables(plan, robot), time, xp=np)
+    foot, centre, present = next_foothold(row, time, row["ankles"][:, :2], xp=np)  # feet where planned
+    return (foot, centre) if present else None
 
 
 def walk_ctrl_numpy(plan: GaitPlan, robot, data: mujoco.MjData) -> np.ndarray:
@@ -503,5 +506,5 @@ def walk_ctrl_numpy(plan: GaitPlan, robot, data: mujoco.MjData) -> np.ndarray:
     return pd_ctrl(robot, data.qpos, data.qvel, target, row["joint_vel"])
 
 
-__all__ = ["GaitPlan", "cached_plan", "next_foothold", "plan_walk", "plan_walk_keywords", "walk_control",
-           "walk_ctrl_numpy", "walk_pre_fall", "walk_tables"]
+__all__ = ["GaitPlan", "cached_plan", "next_foothold", "plan_walk", "plan_walk_keywords", "planned_next_footstep",
+           "walk_control", "walk_ctrl_numpy", "walk_pre_fall", "walk_tables"]

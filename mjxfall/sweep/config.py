@@ -779,23 +779,27 @@ WALK_PARAMS = ("step_length", "single_support_s", "double_support_s", "n_steps",
 GAIT_REST_S = 1.0
 
 
-def walk_speeds(config) -> list[float]:
-    """The walking speeds of a ``"walk"`` sweep (a ResolvedSweep or ResolvedConfig), m/s, one per plan:
-    ``grid.walk_speeds_mps``, or the one that ``step_length`` and the phase times give."""
+def _walk_keywords(config) -> tuple[dict, float]:
+    """``plan_walk``'s keywords of a ``"walk"`` sweep and its step period, s."""
     from mjxfall.sim.walking import plan_walk_keywords
 
     kw = plan_walk_keywords(config.controller.pre_fall_params)
-    period = kw["single_support_s"] + kw["double_support_s"]
+    return kw, kw["single_support_s"] + kw["double_support_s"]
+
+
+def walk_speeds(config) -> list[float]:
+    """The walking speeds of a ``"walk"`` sweep (a ResolvedSweep or ResolvedConfig), m/s, one per plan:
+    ``grid.walk_speeds_mps``, or the one that ``step_length`` and the phase times give."""
+    kw, period = _walk_keywords(config)
     return list(config.grid.walk_speeds_mps) or [kw["step_length"] / period]
 
 
 def walk_plans(config, robot) -> list:
     """The gait plans of a ``"walk"`` sweep for one robot, one per walking speed (step length = speed x step
     period), made once per process."""
-    from mjxfall.sim.walking import cached_plan, plan_walk_keywords
+    from mjxfall.sim.walking import cached_plan
 
-    kw = plan_walk_keywords(config.controller.pre_fall_params)
-    period = kw["single_support_s"] + kw["double_support_s"]
+    kw, period = _walk_keywords(config)
     return [cached_plan(robot, **{**kw, "step_length": round(v * period, 9)}) for v in walk_speeds(config)]
 
 

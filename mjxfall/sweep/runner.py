@@ -255,21 +255,18 @@ def support_labels(contact) -> np.ndarray:
 def gait_columns(config: ResolvedSweep, robot, grid, lo: int, hi: int) -> dict:
     """The ``"walk"`` sweep's columns of pushes [lo, hi): the walking speed and where the gait's next footstep
     would have been (the plan's first step landing after the push begins: foot, sole centre, world x-y)."""
+    from mjxfall.sim.walking import planned_next_footstep
     from mjxfall.sweep.config import walk_plans, walk_speeds
 
     speeds = np.asarray(walk_speeds(config), np.float64)
     plans = walk_plans(config, robot)
-    sole = np.asarray(robot.sole_pos, np.float64)[:, :2]
     variant = grid.variant[lo:hi]
-    start = grid.start_s[lo:hi]
     x, y, foot = np.full(hi - lo, np.nan), np.full(hi - lo, np.nan), np.full(hi - lo, "", dtype=object)
-    for i, (v, t) in enumerate(zip(variant, start)):
-        steps = plans[int(v)].footsteps
-        later = np.flatnonzero(steps[:, 0] > t + 1e-6)
-        if later.size:
-            k = int(later[0])
-            x[i], y[i] = steps[k, 1:3] + sole[k % 2]
-            foot[i] = ("left", "right")[k % 2]
+    for i, (v, t) in enumerate(zip(variant, grid.start_s[lo:hi])):
+        step = planned_next_footstep(plans[int(v)], robot, float(t))
+        if step is not None:
+            foot[i] = ("left", "right")[step[0]]
+            x[i], y[i] = step[1]
     return {"walk_speed_mps": speeds[variant], "gait_next_step_foot": foot, "gait_next_step_x_m": x,
             "gait_next_step_y_m": y}
 
