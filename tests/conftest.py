@@ -49,8 +49,10 @@ def _release_compiled_programs():
 # --------------------------------------------------------------------------
 # Parallel runs (``make test``: pytest-xdist, two workers, a file at a time)
 
-#: Files that run on the same worker as another (they share results computed once per process).
-SHARED_SCOPES = {"tests/test_pass2_mujoco_c.py": "tests/test_shaping.py"}
+#: Files that run on the same worker as another (they share results computed once per process, or compiled
+#: programs through the persistent cache).
+SHARED_SCOPES = {"tests/test_pass2_mujoco_c.py": "tests/test_shaping.py",
+                 "tests/test_validate.py": "tests/test_shaping.py"}
 
 #: The slowest files first (cold, on a 2-core machine), so the workers finish together.
 SLOWEST_FIRST = ("tests/test_pass2_mujoco_c.py", "tests/test_shaping.py", "tests/test_planner.py", "tests/test_validate.py",

@@ -46,9 +46,8 @@ from mjxfall.sim import validate as V
 from mjxfall.sim.outcomes import Status
 
 from tests.test_robot import ASIMO_SPEC
+from tests.test_shaping import HORIZON_S, MAX_TIME_S, make_config  # 1.5 s, 3.0 s (the cap: 600 steps)
 
-HORIZON_S = 1.5
-MAX_TIME_S = 3.0  # the cap: 600 steps; rollouts run to rest or to it
 PUSH_S = 0.1
 # env 0: forward, an object on its path; 1: forward-left (both soles down at the
 # control trigger); 2: forward, harder; 3: back-left.
@@ -106,7 +105,10 @@ def mx(robot):
 
 @pytest.fixture(scope="module")
 def config(robot):
-    return rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=HORIZON_S, max_time=MAX_TIME_S)
+    """tests/test_shaping.py's config (horizon 1.5 s, cap 3.0 s, qpos recorded): the same shapes and statics, so
+    pass 1, the planner and pass 2 here are the programs that module compiled (conftest.SHARED_SCOPES runs the
+    two on one worker; the persistent cache hands them over)."""
+    return make_config(robot)
 
 
 @pytest.fixture(scope="module")
@@ -423,7 +425,7 @@ def test_refill_slots_give_the_side_by_side_results(mx, robot, pushes, objects, 
     """Two environments taking the four pushes in turn (``RolloutConfig.slots``, as a CPU sweep runs its chunks:
     ``sweep.devices.rollout_slots``) give the side-by-side batch's pass 1 and pass 2 (the placement controller; a
     pass-2 push starts its own controller clock in whichever slot it lands), in no more environment-steps."""
-    refill = config.replace(slots=2)
+    refill = config.replace(slots=2, record_qpos=False)  # a refilled batch records no paths
     traced = len(_PASS2_TRACES)
     p1 = jax.tree.map(np.asarray, rollout.pass1(mx, robot, pushes, objects, refill))
     side = validation.pass1
