@@ -46,7 +46,7 @@ from mjxfall.sim import validate as V
 from mjxfall.sim.outcomes import Status
 
 from tests.test_robot import ASIMO_SPEC
-from tests.test_shaping import HORIZON_S, MAX_TIME_S, make_config  # 1.5 s, 3.0 s (the cap: 600 steps)
+from tests.test_shaping import MAX_TIME_S, make_config  # the cap: 3.0 s, 600 steps
 
 PUSH_S = 0.1
 # env 0: forward, an object on its path; 1: forward-left (both soles down at the
