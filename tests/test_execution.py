@@ -188,51 +188,6 @@ def test_relative_reference_starts_measured_and_ends_at_target_offset(robot, nom
     assert heights.min() >= robot.floor_z - 1e-6
 
 
-def test_a_step_of_a_moving_foot_starts_at_its_velocity(robot, nominal_mjx):
-    """A step whose swing foot already moves (``swing_velocity``): the reference starts where the foot is at its
-    velocity, moves at once, is continuous (its rate is the derivative of its position) and ends on the target
-    at rest; with a zero velocity it is the step from rest, bit for bit."""
-    v0 = np.array([0.15, -0.25])
-    moving = ex.make_execution_plan(Strategy.STEP_RIGHT, TARGET_RIGHT, STEP_DURATION, lift_height=LIFT_HEIGHT,
-                                    swing_velocity=v0)
-    still = ex.make_execution_plan(Strategy.STEP_RIGHT, TARGET_RIGHT, STEP_DURATION, lift_height=LIFT_HEIGHT)
-    st = ex.init_execution(robot, nominal_mjx, moving, robot.nominal_joints)
-    rest = ex.init_execution(robot, nominal_mjx, still, robot.nominal_joints)
-    assert float(st.move_start) == 0.0 and float(rest.move_start) > 0.0
-    ref = jax.jit(ex.swing_reference)
-    p0, pv0 = (np.asarray(a) for a in ref(st, 0.0))
-    np.testing.assert_allclose(p0, np.asarray(st.start), atol=1e-6)
-    np.testing.assert_allclose(pv0[:2], v0, atol=1e-6)
-    for t in (STEP_DURATION, STEP_DURATION + 0.2):
-        p1, pv1 = (np.asarray(a) for a in ref(st, t))
-        np.testing.assert_allclose(p1, [*TARGET_RIGHT, robot.floor_z], atol=1e-6)
-        np.testing.assert_allclose(pv1, 0.0, atol=1e-6)
-    h = 1e-3
-    for t in np.linspace(0.02, STEP_DURATION - 0.02, 9):
-        fd = (np.asarray(ref(st, t + h)[0]) - np.asarray(ref(st, t - h)[0])) / (2 * h)
-        np.testing.assert_allclose(np.asarray(ref(st, t)[1]), fd, atol=0.02)
-    zero = ex.make_execution_plan(Strategy.STEP_RIGHT, TARGET_RIGHT, STEP_DURATION, lift_height=LIFT_HEIGHT,
-                                  swing_velocity=np.zeros(2))
-    st_zero = ex.init_execution(robot, nominal_mjx, zero, robot.nominal_joints)
-    for t in np.linspace(0.0, STEP_DURATION, 17):
-        for a, b in zip(ref(st_zero, t), ref(rest, t)):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-
-
-def test_swing_start_velocity_only_for_a_step_of_a_foot_off_the_ground():
-    soles = jnp.asarray([[0.1, -0.2], [0.4, 0.3]], jnp.float32)  # [left, right] m/s
-    air_right, air_left = jnp.asarray([True, False]), jnp.asarray([False, True])
-    both = jnp.asarray([True, True])
-    cases = [(Strategy.STEP_RIGHT, air_right, [0.3, 0.5]), (Strategy.STEP_LEFT, air_left, [-0.3, -0.5]),
-             (Strategy.STEP_RIGHT, both, [0.0, 0.0]), (Strategy.STEP_LEFT, air_right, [0.0, 0.0]),
-             (Strategy.LIFT_RIGHT, air_right, [0.0, 0.0]), (Strategy.NO_ACTION, air_right, [0.0, 0.0])]
-    for strategy, contact, want in cases:
-        got = ex.swing_start_velocity(jnp.int32(strategy), soles, contact)
-        np.testing.assert_allclose(np.asarray(got), want, atol=1e-7, err_msg=str(Strategy(strategy)))
-    nan = soles.at[0, 0].set(jnp.nan)  # no velocity measured (a state never latched)
-    assert not np.any(np.asarray(ex.swing_start_velocity(jnp.int32(Strategy.STEP_RIGHT), nan, air_right)))
-
-
 def test_lift_and_no_action_references(robot, nominal_mjx):
     centres = np.asarray(mjx_state.sole_frames(nominal_mjx, robot)[0], dtype=np.float64)
     for strategy, sign in ((Strategy.LIFT_LEFT, -1.0), (Strategy.LIFT_RIGHT, 1.0)):

@@ -416,30 +416,3 @@ def test_a_caught_fall_scores_zero(mild):
     np.testing.assert_array_equal(c.score[caught], 0.0)
     # Caught is the pendulum's recovery, never a fall.
     assert not (c.caught & c.falls).any()
-
-
-def test_a_step_of_a_foot_in_the_air_is_timed_from_its_velocity(mild):
-    """``RobotState.sole_velocities``: a step of a foot off the ground is timed by
-    ``step_time_from_velocity`` with ``v_R - v_L`` (its relative velocity); a foot on the ground steps from rest
-    whatever velocity is given, so a standing robot's plans do not change."""
-    from mjxfall.kernels.planner import stance_tipping, step_landing
-    from mjxfall.kernels.strategies import step_time, step_time_from_velocity, swing_leg_jacobian
-
-    trig, _ = mild
-    velocities = jnp.asarray([[0.02, -0.01], [0.25, -0.3]], jnp.float32)
-    target = jnp.asarray(trig.state.sole_centers[RIGHT]) + jnp.asarray([0.15, -0.05], jnp.float32)
-
-    @jax.jit
-    def duration(state):
-        t = stance_tipping(state, RIGHT, ROBOT, CONFIG)
-        return step_landing(state, RIGHT, target, (t.path_pos, t.path_vel, t.falls, t.time), ROBOT, CONFIG).duration
-
-    jac = swing_leg_jacobian(ROBOT.foot_jacobian, RIGHT)
-    displacement = target - jnp.asarray(trig.state.sole_centers[RIGHT])
-    args = (jac, ROBOT.leg_velocity_limits, ROBOT.lift_time, ROBOT.landing_time)
-    in_air = trig.state.replace(in_contact=jnp.asarray([True, False]), sole_velocities=velocities)
-    want = step_time_from_velocity(displacement, velocities[RIGHT] - velocities[LEFT], *args)
-    assert float(duration(in_air)) == pytest.approx(float(want), rel=1e-6)
-    assert float(want) < float(step_time(displacement, *args)) - 1e-3  # moving towards the target: sooner
-    on_ground = trig.state.replace(in_contact=jnp.asarray([True, True]), sole_velocities=velocities)
-    assert float(duration(on_ground)) == pytest.approx(float(step_time(displacement, *args)), rel=1e-6)

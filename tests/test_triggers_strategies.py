@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from mjxfall.kernels.robot_params import LEFT, RIGHT
-from mjxfall.kernels.strategies import (allowable_step, damped_pinv, quintic_velocity_basis, step_targets, step_time,
-                                        step_time_from_velocity, swing_leg_jacobian)
+from mjxfall.kernels.strategies import allowable_step, damped_pinv, step_targets, step_time, swing_leg_jacobian
 from mjxfall.kernels.support import support_polygon
 from mjxfall.kernels.triggers import collinearity_residual, control_trigger, fall_trigger, first_control_trigger
 from mjxfall.robot import asimo_like_params
@@ -111,43 +110,6 @@ def test_step_time_of_the_swing_leg_alone():
                                    ROBOT.lift_time, ROBOT.landing_time, damping=1e-4))
             assert got == pytest.approx(expected, rel=1e-3)
             assert got > both
-
-def test_quintic_velocity_basis_carries_the_start_velocity_to_rest():
-    u = np.linspace(0.0, 1.0, 2001)
-    with jax.enable_x64(True):  # float64, so that finite differences check the derivative
-        h, dh = map(np.asarray, quintic_velocity_basis(jnp.asarray(u)))
-    np.testing.assert_allclose([h[0], h[-1], dh[0], dh[-1]], [0.0, 0.0, 1.0, 0.0], atol=1e-6)
-    np.testing.assert_allclose(np.gradient(h, u)[1:-1], dh[1:-1], atol=1e-5)  # dh is its derivative
-    ddh = np.gradient(dh, u)
-    assert abs(ddh[0]) < 1e-2 and abs(ddh[-1]) < 1e-2  # no jump in acceleration at either end
-    assert np.abs(dh).max() <= 1.0 + 1e-6 and dh.min() == pytest.approx(-0.512, abs=1e-3)
-
-
-def test_a_moving_swing_foot_is_timed_by_its_joint_speeds_along_the_carried_move():
-    """The move time of a foot already moving is the shortest that keeps every swing-leg joint within its speed
-    limit along ``dtheta s(u) + thetadot0 T H(u)`` (checked by brute force on 2001 points, to 1 %); a start
-    velocity towards the target shortens it, one away from it lengthens it; at rest it is ``step_time``."""
-    masked = swing_leg_jacobian(ROBOT.foot_jacobian, RIGHT)
-    J = np.asarray(masked, np.float64)
-    pinv = J.T @ np.linalg.inv(J @ J.T + 1e-2**2 * np.eye(3))
-    vmax = np.asarray(ROBOT.leg_velocity_limits, np.float64)
-    fixed = float(ROBOT.lift_time + ROBOT.landing_time)
-    u = np.linspace(0.0, 1.0, 2001)
-    ds = 30.0 * u**2 * (1.0 - u) ** 2
-    dh = np.asarray(quintic_velocity_basis(jnp.asarray(u)))[1]
-    time = lambda dp, v: float(step_time_from_velocity(jnp.asarray(dp, jnp.float32), jnp.asarray(v, jnp.float32),  # noqa: E731
-                                                        masked, ROBOT.leg_velocity_limits, ROBOT.lift_time,
-                                                        ROBOT.landing_time))
-    for dp, v in zip(RNG.uniform(-0.3, 0.3, size=(6, 2)), RNG.uniform(-0.4, 0.4, size=(6, 2))):
-        move = time(dp, v) - fixed
-        dtheta, start = pinv @ [dp[0], dp[1], 0.0], np.clip(pinv @ [v[0], v[1], 0.0], -0.95 * vmax, 0.95 * vmax)
-        peak = lambda T: np.max(np.abs(dtheta[None] * ds[:, None] / T + start[None] * dh[:, None]) / vmax)  # noqa: E731
-        assert peak(move) <= 1.0 + 1e-2 and peak(0.98 * move) > 1.0, (dp, v)
-        at_rest = float(step_time(jnp.asarray(dp, jnp.float32), masked, ROBOT.leg_velocity_limits, ROBOT.lift_time,
-                                  ROBOT.landing_time))
-        assert time(dp, np.zeros(2)) == pytest.approx(at_rest, rel=1e-5)
-        assert time(dp, 0.3 * dp / np.linalg.norm(dp)) < at_rest < time(dp, -0.3 * dp / np.linalg.norm(dp))
-
 
 def test_allowable_step_reach_and_side():
     stance_left = ROBOT.foot_positions[LEFT]

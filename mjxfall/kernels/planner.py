@@ -13,7 +13,7 @@ part of one scenario, and the function still batches with ``vmap`` outside.
 
 from __future__ import annotations
 
-from typing import NamedTuple, Optional
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -27,7 +27,7 @@ from mjxfall.kernels.refine import projected_descent
 from mjxfall.kernels.scoring import (bisector_surrogate, clip_to_region, nearest_region, nearest_safe_bisector,
                                      score_directions)
 from mjxfall.kernels.strategies import (Strategy, allowable_step, project_allowable, step_targets, step_time,
-                                        step_time_from_velocity, swing_leg_jacobian)
+                                        swing_leg_jacobian)
 from mjxfall.kernels.support import support_polygon
 
 
@@ -150,10 +150,6 @@ class RobotState:
       com_pos: (3,) m. com_vel: (3,) m/s.
       sole_centers: (2, 2) [left, right] sole centres, m. sole_yaws: (2,) rad.
       in_contact: (2,) bool, which soles are on the ground.
-      sole_velocities: (2, 2) [left, right] ground-plane velocities of the
-        sole centres, m/s, or None (at rest). A step of a foot off the ground
-        starts from its velocity (``step_landing``); a foot on the ground
-        starts from rest whatever is given.
     """
 
     com_pos: jax.Array
@@ -161,7 +157,6 @@ class RobotState:
     sole_centers: jax.Array
     sole_yaws: jax.Array
     in_contact: jax.Array
-    sole_velocities: Optional[jax.Array] = None
 
 
 @_struct.dataclass
@@ -314,14 +309,10 @@ def step_landing(state: RobotState, swing, target, tip, robot: RobotParams, conf
     side = jnp.where(swing == LEFT, 1.0, -1.0).astype(state.com_pos.dtype)
     # d(p_R - p_L): the right foot moving adds, the left foot moving subtracts.
     displacement = side * -(target - centers[swing])
-    jacobian = swing_leg_jacobian(robot.foot_jacobian, swing)
-    duration = step_time(displacement, jacobian, robot.leg_velocity_limits, robot.lift_time, robot.landing_time)
-    if state.sole_velocities is not None:
-        # A swing foot in the air (single support while walking) starts the move at its own velocity.
-        relative = state.sole_velocities[RIGHT] - state.sole_velocities[LEFT]  # d(p_R - p_L)/dt
-        moving = step_time_from_velocity(displacement, relative, jacobian, robot.leg_velocity_limits,
-                                         robot.lift_time, robot.landing_time)
-        duration = jnp.where(contact[swing], duration, moving)
+    duration = step_time(
+        displacement, swing_leg_jacobian(robot.foot_jacobian, swing), robot.leg_velocity_limits,
+        robot.lift_time, robot.landing_time,
+    )
     complete = ~(tip_falls & (tip_time <= duration)) & (duration < config.dt * config.n_steps)
     allowed = allowable_step(target, centers[stance], yaws[stance], swing, robot.leg_spread, robot.min_foot_gap)
     land_pos, land_vel = state_at(tip_path_pos, tip_path_vel, duration, config.dt)

@@ -138,60 +138,6 @@ def step_time(displacement, foot_jacobian, velocity_limits, lift_time, landing_t
     return lift_time + landing_time + QUINTIC_PEAK_FACTOR * jnp.max(jnp.abs(dtheta) / velocity_limits)
 
 
-#: Where the joint speeds of a move that starts moving are checked (``step_time_from_velocity``), as fractions of
-#: the move: 41 points, the midpoint (the peak of a move from rest) among them.
-_SPEED_CHECKS = 41
-
-
-def quintic_velocity_basis(u):
-    """The quintic that carries a start velocity: ``(H, dH/du)`` on u in [0, 1].
-
-    ``H(u) = u - 6u^3 + 8u^4 - 3u^5``: H(0) = H(1) = 0, H'(0) = 1, H'(1) = 0
-    and zero curvature at both ends. A move of length L from p0 to p1 that
-    starts at velocity v0 is ``p0 + (p1 - p0) s(u) + v0 L H(u)`` with s the
-    rest-to-rest quintic: position and velocity match at both ends and the
-    acceleration is zero there. ``|H'| <= 1`` on [0, 1] (its minimum is
-    -0.512 at u = 0.6), so the start velocity's share of the speed never
-    exceeds the start velocity.
-    """
-    u = jnp.clip(u, 0.0, 1.0)
-    return u * (1.0 + u**2 * (-6.0 + u * (8.0 - 3.0 * u))), 1.0 + u**2 * (-18.0 + u * (32.0 - 15.0 * u))
-
-
-def step_time_from_velocity(displacement, velocity, foot_jacobian, velocity_limits, lift_time, landing_time,
-                            damping=1e-2):
-    """``step_time`` for a swing foot already moving: the move also carries its start velocity to rest.
-
-    The move is ``dtheta s(u) + thetadot0 T H(u)`` (``quintic_velocity_basis``)
-    with ``dtheta = J# dp`` and ``thetadot0 = J# v0``, so joint i turns at
-    ``dtheta_i s'(u) / T + thetadot0_i H'(u)``. The move time T is the
-    shortest that keeps every joint within its limit at every checked u:
-    ``T >= |dtheta_i s'(u)| / (limit_i - sign(dtheta_i) thetadot0_i H'(u))``.
-    A start velocity towards the target shortens the move, one away from it
-    lengthens it; with v0 = 0 this is ``step_time``. The start joint speed is
-    taken at most 0.95 of its limit (beyond it no time would do).
-
-    Args:
-      displacement: (3,) or (2,) change of the right-minus-left sole offset, m.
-      velocity: (3,) or (2,) its rate at the start, ``v_R - v_L``, m/s.
-      foot_jacobian: (3, n) J_RL, m/rad. velocity_limits: (n,) rad/s.
-      lift_time, landing_time: s. damping: pseudo-inverse damping, m.
-
-    Returns:
-      scalar, s.
-    """
-    pinv = damped_pinv(foot_jacobian, damping)
-    pad = lambda x: jnp.zeros(3, foot_jacobian.dtype).at[: x.shape[0]].set(x)  # noqa: E731
-    dtheta = pinv @ pad(displacement)
-    start = jnp.clip(pinv @ pad(velocity), -0.95 * velocity_limits, 0.95 * velocity_limits)
-    u = jnp.linspace(0.0, 1.0, _SPEED_CHECKS, dtype=foot_jacobian.dtype)
-    ds = 30.0 * u**2 * (1.0 - u) ** 2
-    _, dh = quintic_velocity_basis(u)
-    need = jnp.abs(dtheta)[None, :] * ds[:, None]
-    room = velocity_limits[None, :] - jnp.sign(dtheta)[None, :] * start[None, :] * dh[:, None]
-    return lift_time + landing_time + jnp.max(need / room)
-
-
 def allowable_step(target, stance_center, stance_yaw, swing, leg_spread, min_foot_gap):
     """Whether a target lies in the kinematically allowable stepping region.
 
@@ -258,5 +204,4 @@ def project_allowable(target, stance_center, stance_yaw, swing, leg_spread, min_
 
 
 __all__ = ["LEFT", "QUINTIC_PEAK_FACTOR", "RIGHT", "Strategy", "allowable_step", "damped_pinv", "project_allowable",
-           "quintic_velocity_basis", "step_time_from_velocity",
            "step_radii_for", "step_targets", "step_time", "swing_leg_jacobian"]

@@ -97,7 +97,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxfall import _struct
-from mjxfall.kernels.strategies import Strategy, damped_pinv, quintic_velocity_basis
+from mjxfall.kernels.strategies import Strategy, damped_pinv
 from mjxfall.sim import mjx_state
 
 #: Correction gain K on the swing-sole position error, 1/s (time constant 50 ms).
@@ -134,10 +134,6 @@ class ExecutionPlan:
       lift_time: s, time to raise the foot (a lift's whole duration).
       landing_time: s, time to set a swing foot down.
       lift_height: m, swing-foot clearance above its start height.
-      swing_velocity: (2,) world x-y velocity of the swing sole relative to
-        the stance sole at the start, m/s (``swing_start_velocity``): zero
-        for a foot on the ground; a step of a foot in the air carries it
-        into its move.
     """
 
     strategy: jax.Array
@@ -146,7 +142,6 @@ class ExecutionPlan:
     lift_time: jax.Array
     landing_time: jax.Array
     lift_height: jax.Array
-    swing_velocity: jax.Array
 
 
 def make_execution_plan(
@@ -157,14 +152,12 @@ def make_execution_plan(
     landing_time=0.1,
     lift_height=DEFAULT_LIFT_HEIGHT,
     dtype=jnp.float32,
-    swing_velocity=None,
 ) -> ExecutionPlan:
     """An ``ExecutionPlan`` from plain values (arrays of the given dtype).
 
     Args:
       strategy: int ``Strategy``. step_target: (2,) m or None (NaN).
       step_duration, lift_time, landing_time: s. lift_height: m.
-      swing_velocity: (2,) m/s or None (a foot at rest).
 
     Returns:
       ExecutionPlan.
@@ -178,31 +171,10 @@ def make_execution_plan(
         lift_time=f(lift_time),
         landing_time=f(landing_time),
         lift_height=f(lift_height),
-        swing_velocity=jnp.zeros((2,), dtype) if swing_velocity is None else f(swing_velocity),
     )
 
 
-def swing_start_velocity(strategy, sole_velocities, in_contact):
-    """The ``ExecutionPlan.swing_velocity`` (2,) m/s of a strategy at the control trigger.
-
-    A step of a foot off the ground (single support while walking) starts at
-    that foot's velocity relative to the stance sole; a step from the ground,
-    a lift and No Action start at rest.
-
-    Args:
-      strategy: int32 ``Strategy``. sole_velocities: (2, 2) [left, right]
-        x-y sole velocities, m/s (``RobotState.sole_velocities``).
-      in_contact: (2,) bool.
-    """
-    step_left = strategy == Strategy.STEP_LEFT
-    is_step = step_left | (strategy == Strategy.STEP_RIGHT)
-    swing = jnp.where(step_left, 0, 1)
-    relative = sole_velocities[swing] - sole_velocities[1 - swing]
-    moving = is_step & ~in_contact[swing] & jnp.all(jnp.isfinite(relative))
-    return jnp.where(moving, relative, jnp.zeros_like(relative))
-
-
-def execution_plan_from(plan, robot, lift_height=DEFAULT_LIFT_HEIGHT, state=None) -> ExecutionPlan:
+def execution_plan_from(plan, robot, lift_height=DEFAULT_LIFT_HEIGHT) -> ExecutionPlan:
     """The ``ExecutionPlan`` of a planner decision (``mjxfall.kernels.planner.Plan``).
 
     The step duration is the chosen candidate's switch time; lift and landing
@@ -213,16 +185,11 @@ def execution_plan_from(plan, robot, lift_height=DEFAULT_LIFT_HEIGHT, state=None
     Args:
       plan: a ``Plan`` (one environment). robot: ``RobotModel``.
       lift_height: m.
-      state: the planner's ``RobotState`` the plan was made from, for the
-        swing foot's start velocity (None, or no ``sole_velocities``: at rest).
 
     Returns:
       ExecutionPlan (dtype of ``plan.step_target``).
     """
     dtype = plan.step_target.dtype
-    velocity = jnp.zeros((2,), dtype)
-    if state is not None and state.sole_velocities is not None:
-        velocity = swing_start_velocity(plan.strategy, state.sole_velocities, state.in_contact).astype(dtype)
     return ExecutionPlan(
         strategy=jnp.asarray(plan.strategy, jnp.int32),
         step_target=plan.step_target,
@@ -230,7 +197,6 @@ def execution_plan_from(plan, robot, lift_height=DEFAULT_LIFT_HEIGHT, state=None
         lift_time=jnp.asarray(robot.lift_time, dtype),
         landing_time=jnp.asarray(robot.landing_time, dtype),
         lift_height=jnp.asarray(lift_height, dtype),
-        swing_velocity=velocity,
     )
 
 
@@ -259,8 +225,6 @@ class ExecutionState:
       stepping: bool, the strategy is a step.
       t_lift: s, length of the rise, which starts at 0.
       move_start, move_length: s, the horizontal move (0 and 0 unless a step).
-      start_velocity: (2,) m/s, the plan's ``swing_velocity``: the move
-        starts at it (then at once, the foot being off the ground already).
       land_start, land_length: s, the set-down (0 and 0 unless a step).
       t_end: s, when the strategy is done (0 for NA).
     """
@@ -280,7 +244,6 @@ class ExecutionState:
     t_lift: jax.Array
     move_start: jax.Array
     move_length: jax.Array
-    start_velocity: jax.Array
     land_start: jax.Array
     land_length: jax.Array
     t_end: jax.Array
@@ -370,10 +333,7 @@ def swing_reference(state: ExecutionState, t) -> tuple[jax.Array, jax.Array]:
     Set down over ``land_start + [0, land_length]`` (the last part of the
     step): height from ``top_z`` to ``end[2]``.
     Each phase is a quintic, so position and velocity are continuous and the
-    velocity is zero at the end; at the start it is zero, or, for a foot
-    already moving, ``start_velocity`` (carried by
-    ``kernels.strategies.quintic_velocity_basis``, which the planner's step
-    time of such a foot assumes). Past ``t_end`` it holds ``end``.
+    velocity is zero at the start and the end. Past ``t_end`` it holds ``end``.
 
     Args:
       state: ExecutionState. t: s, scalar.
@@ -386,10 +346,9 @@ def swing_reference(state: ExecutionState, t) -> tuple[jax.Array, jax.Array]:
     s_dn, ds_dn = _phase(t, state.land_start, state.land_length)
     rise = state.top_z - state.start[2]
     fall = state.end[2] - state.top_z
-    carried, dcarried = quintic_velocity_basis((t - state.move_start) / jnp.maximum(state.move_length, _EPS_T))
-    xy = state.start[:2] + s_mv * (state.end[:2] - state.start[:2]) + state.start_velocity * state.move_length * carried
+    xy = state.start[:2] + s_mv * (state.end[:2] - state.start[:2])
     z = state.start[2] + s_up * rise + s_dn * fall
-    vxy = ds_mv * (state.end[:2] - state.start[:2]) + state.start_velocity * dcarried
+    vxy = ds_mv * (state.end[:2] - state.start[:2])
     vz = ds_up * rise + ds_dn * fall
     return jnp.concatenate([xy, z[None]]), jnp.concatenate([vxy, vz[None]])
 
@@ -455,9 +414,7 @@ def init_execution(robot, mjx_data, plan: ExecutionPlan, locked_q, move_overlap=
     # rise and ends as far into the set-down: the same clearance at the ends
     # (a flat floor), lower peak speed and acceleration than a strict sequence.
     overlap = jnp.clip(jnp.asarray(move_overlap, dtype), 0.0, 1.0)
-    start_velocity = jnp.where(is_step, f(plan.swing_velocity), 0.0)
-    in_motion = jnp.any(start_velocity != 0.0)
-    move_start = jnp.where(in_motion, 0.0, (1.0 - overlap) * step_lift)
+    move_start = (1.0 - overlap) * step_lift
     move_length = jnp.maximum(duration - (1.0 - overlap) * step_land - move_start, 0.0)
     target = jnp.where(jnp.all(jnp.isfinite(plan.step_target)), plan.step_target.astype(dtype), start[:2])
     step_end = jnp.concatenate([target, floor[None]])
@@ -487,7 +444,6 @@ def init_execution(robot, mjx_data, plan: ExecutionPlan, locked_q, move_overlap=
         t_lift=t_lift,
         move_start=jnp.where(is_step, move_start, zero),
         move_length=jnp.where(is_step, move_length, zero),
-        start_velocity=start_velocity,
         land_start=jnp.where(is_step, duration - step_land, zero),
         land_length=jnp.where(is_step, step_land, zero),
         t_end=t_end,
@@ -686,5 +642,4 @@ __all__ = [
     "relative_foot_jacobian",
     "relative_reference",
     "swing_reference",
-    "swing_start_velocity",
 ]

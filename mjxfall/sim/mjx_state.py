@@ -100,20 +100,6 @@ def sole_frames(dx: mjx.Data, robot) -> tuple[jnp.ndarray, jnp.ndarray]:
     return centres, axes
 
 
-def sole_velocities(dx: mjx.Data, centres: jnp.ndarray, robot) -> jnp.ndarray:
-    """World velocities (2, 3) m/s of the sole centres ``centres`` (2, 3) (``sole_frames``), [left, right].
-
-    The foot body's spatial velocity ``cvel = [angular; linear]`` is taken
-    about ``subtree_com[rootid]`` (as in ``com_velocity``), so a point p of
-    the foot moves at ``lin + ang x (p - subtree_com[root])``. Needs
-    ``fwd_velocity``.
-    """
-    feet = np.asarray(robot.foot_bodies)
-    root = np.asarray(robot.mj_model.body_rootid)[feet]
-    cvel = dx.cvel[feet]
-    return cvel[:, 3:] + jnp.cross(cvel[:, :3], centres - dx.subtree_com[root])
-
-
 def sole_yaws(axes: jnp.ndarray) -> jnp.ndarray:
     """Yaw (2,) rad of each sole's x axis projected on the ground, from sole axes (2, 3, 3)."""
     return jnp.arctan2(axes[:, 1, 0], axes[:, 0, 0])
@@ -155,9 +141,8 @@ def planner_state(
 ) -> RobotState:
     """The planner's RobotState (ground frame) of an MJX state.
 
-    CoM position (height above the floor) and velocity, sole centres and
-    their velocities in the ground plane, sole yaws, and the geometric sole
-    contacts. Needs ``fwd_velocity``.
+    CoM position (height above the floor) and velocity, sole centres in the
+    ground plane, sole yaws, and the geometric sole contacts.
     """
     com = com_position(dx, robot)
     com = com.at[2].add(-robot.floor_z)
@@ -168,5 +153,4 @@ def planner_state(
         sole_centers=centres[:, :2],
         sole_yaws=sole_yaws(axes),
         in_contact=contact_from_frames(centres, axes, robot, height_tol, tilt_tol),
-        sole_velocities=sole_velocities(dx, centres, robot)[:, :2],
     )

@@ -105,14 +105,12 @@ class OracleResult:
     regret: np.ndarray
 
 
-def candidate_plans(plans, robot, index: int, lift_height=ex.DEFAULT_LIFT_HEIGHT, states=None) -> ex.ExecutionPlan:
+def candidate_plans(plans, robot, index: int, lift_height=ex.DEFAULT_LIFT_HEIGHT) -> ex.ExecutionPlan:
     """The batched ExecutionPlan of candidate ``index`` of every push's plan.
 
     Args:
       plans: batched ``Plan`` (B,). robot: RobotModel. index: candidate row
         (0 = NA, 1, 2 = lifts, then steps; ``Candidates`` order).
-      states: the batched planner ``RobotState`` of the plans (the swing
-        foot's start velocity, ``execution.swing_start_velocity``); None: at rest.
 
     Returns:
       ExecutionPlan with leading axis B.
@@ -120,18 +118,13 @@ def candidate_plans(plans, robot, index: int, lift_height=ex.DEFAULT_LIFT_HEIGHT
     c = plans.candidates
     batch = c.strategy.shape[0]
     f32 = lambda x: jnp.full((batch,), x, jnp.float32)  # noqa: E731
-    strategy = c.strategy[:, index].astype(jnp.int32)
-    velocity = jnp.zeros((batch, 2), jnp.float32)
-    if states is not None and states.sole_velocities is not None:
-        velocity = jax.vmap(ex.swing_start_velocity)(strategy, states.sole_velocities, states.in_contact)
     return ex.ExecutionPlan(
-        strategy=strategy,
+        strategy=c.strategy[:, index].astype(jnp.int32),
         step_target=c.target[:, index].astype(jnp.float32),
         step_duration=c.switch_time[:, index].astype(jnp.float32),
         lift_time=f32(robot.lift_time),
         landing_time=f32(robot.landing_time),
         lift_height=f32(lift_height),
-        swing_velocity=velocity.astype(jnp.float32),
     )
 
 
@@ -225,9 +218,9 @@ def oracle(
     direction = np.full((batch, n_cand), np.nan, np.float32)
     desired = _candidate_desired(plans, planner_config.w1)
     for i, k in enumerate(rows_run):
-        eplans = candidate_plans(plans, robot, k, states=validation.pass1.planner_state)
-        p2 = pass2(mjx_model, robot, pushes, objects, validation.pass1, eplans, rollout_config, controller,
-                   tables=tables, robot_params=robot_params, desired_direction=desired[:, k])
+        p2 = pass2(mjx_model, robot, pushes, objects, validation.pass1, candidate_plans(plans, robot, k),
+                   rollout_config, controller, tables=tables, robot_params=robot_params,
+                   desired_direction=desired[:, k])
         out = jax.device_get(p2.outcome)
         status[:, k] = out.status
         hit[:, k] = out.hit

@@ -202,15 +202,9 @@ def _strong(tree):
     return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), tree)
 
 
-def execution_plans(plans: Plan, robot, lift_height=ex.DEFAULT_LIFT_HEIGHT, states=None) -> ex.ExecutionPlan:
-    """Batched ``execution_plan_from`` (the step target is already world x-y).
-
-    ``states``: the batched planner ``RobotState`` the plans were made from (pass 1's ``planner_state``), for
-    the swing foot's start velocity; None: every foot starts at rest.
-    """
-    if states is None:
-        return jax.vmap(lambda p: ex.execution_plan_from(p, robot, lift_height))(plans)
-    return jax.vmap(lambda p, s: ex.execution_plan_from(p, robot, lift_height, s))(plans, states)
+def execution_plans(plans: Plan, robot, lift_height=ex.DEFAULT_LIFT_HEIGHT) -> ex.ExecutionPlan:
+    """Batched ``execution_plan_from`` (the step target is already world x-y)."""
+    return jax.vmap(lambda p: ex.execution_plan_from(p, robot, lift_height))(plans)
 
 
 def _f32_plan(eplans: ex.ExecutionPlan) -> ex.ExecutionPlan:
@@ -222,7 +216,6 @@ def _f32_plan(eplans: ex.ExecutionPlan) -> ex.ExecutionPlan:
         lift_time=eplans.lift_time.astype(jnp.float32),
         landing_time=eplans.landing_time.astype(jnp.float32),
         lift_height=eplans.lift_height.astype(jnp.float32),
-        swing_velocity=eplans.swing_velocity.astype(jnp.float32),
     )
 
 
@@ -286,7 +279,7 @@ def pass2(
     batch = rollout._batch_size(pushes)
     objects = rollout._broadcast_objects(objects, batch)
     if isinstance(plans, Plan):
-        eplans = execution_plans(plans, robot, states=p1.planner_state)
+        eplans = execution_plans(plans, robot)
         desired = plans.desired_direction
         partial = plans.partial_shaping
     else:

@@ -457,8 +457,7 @@ def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config:
     contact = mjx_state.contact_from_frames(centres, axes, robot, config.contact_height_tol, config.contact_tilt_tol)
     ground_com = com.at[2].add(-robot.floor_z)
     yaws = mjx_state.sole_yaws(axes)
-    state = RobotState(com_pos=ground_com, com_vel=vel, sole_centers=centres[:, :2], sole_yaws=yaws, in_contact=contact,
-                       sole_velocities=mjx_state.sole_velocities(dx, centres, robot)[:, :2])
+    state = RobotState(com_pos=ground_com, com_vel=vel, sole_centers=centres[:, :2], sole_yaws=yaws, in_contact=contact)
     cp = capture_point(ground_com, vel)
     params = None if config.pre_fall is None else config.pre_fall.params_for(push.pre_fall_variant)
     polygon, mask = _fall_support(m, dx, ctl, robot, config, params, centres, yaws, contact)
@@ -652,7 +651,6 @@ def _initial_carry(m: mjx.Model, robot, n_objects: int, config: RolloutConfig) -
         sole_centers=jnp.full((2, 2), jnp.nan, dx.qpos.dtype),
         sole_yaws=jnp.full((2,), jnp.nan, dx.qpos.dtype),
         in_contact=jnp.zeros((2,), bool),
-        sole_velocities=jnp.full((2, 2), jnp.nan, dx.qpos.dtype),
     )
     return _Carry(dx, ctl, mon, latched, state, nan3, jnp.zeros((), bool))
 

@@ -181,7 +181,7 @@ def _flags_none(p1: Pass1Result, plans: Plan, robot) -> Validation:
     """The Validation of the no-controller variant: pass 1's outcome for both sides."""
     trig = jnp.asarray(p1.control_triggered, bool)
     base = p1.outcome
-    eplans = execution_plans(plans, robot, states=p1.planner_state)
+    eplans = execution_plans(plans, robot)
     batch = trig.shape[0]
     nan = jnp.full((batch,), jnp.nan, jnp.float32)
     p2 = Pass2Result(
