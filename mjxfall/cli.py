@@ -253,6 +253,10 @@ def sweep(
     tier: Annotated[
         Optional[str], typer.Option(help="plan | validate | oracle (default: the file's [sweep] tier).")
     ] = None,
+    impl: Annotated[
+        Optional[str], typer.Option(help="jax | warp: the MJX implementation of the validate and oracle tiers "
+                                         "(default: the file's [sim] impl; warp: pip install 'mjxfall\\[warp]').")
+    ] = None,
     force: Annotated[bool, typer.Option("--force", help="Start over: delete the dataset in --out first.")] = False,
     backend: Annotated[str, typer.Option(help="local | ray (Ray tasks; pip install 'mjxfall\\[ray]').")] = "local",
     ray_address: Annotated[
@@ -283,7 +287,7 @@ def sweep(
 
         if importlib.util.find_spec("ray") is None:
             raise UserError("--backend ray: Ray is not installed (pip install 'mjxfall[ray]')")
-    config = load_sweep(config_file, tier)
+    config = load_sweep(config_file, tier, impl)
     if config.tier == "oracle":
         from mjxfall.sweep.runner import oracle_available
 

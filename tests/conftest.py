@@ -52,10 +52,12 @@ def _release_compiled_programs():
 #: Files that run on the same worker as another (they share results computed once per process, or compiled
 #: programs through the persistent cache).
 SHARED_SCOPES = {"tests/test_pass2_mujoco_c.py": "tests/test_shaping.py",
-                 "tests/test_validate.py": "tests/test_shaping.py"}
+                 "tests/test_validate.py": "tests/test_shaping.py",
+                 "tests/test_engine.py": "tests/test_rollout.py"}
 
 #: The slowest files first (cold, on a 2-core machine), so the workers finish together.
-SLOWEST_FIRST = ("tests/test_pass2_mujoco_c.py", "tests/test_shaping.py", "tests/test_planner.py", "tests/test_validate.py",
+SLOWEST_FIRST = ("tests/test_pass2_mujoco_c.py", "tests/test_shaping.py", "tests/test_rollout.py", "tests/test_engine.py",
+                 "tests/test_planner.py", "tests/test_validate.py",
                  "tests/test_report.py", "tests/test_refine.py", "tests/test_sweep_cli.py", "tests/test_plan_tier.py",
                  "tests/test_pre_fall.py", "tests/test_devices.py", "tests/test_second_humanoid.py")
 

@@ -79,15 +79,15 @@ def mx(robot):
     return mjx.put_model(robot.mj_model)
 
 
-@pytest.fixture(scope="module")
-def config(robot):
+def make_config(robot) -> rollout.RolloutConfig:
+    """This module's RolloutConfig (tests/test_engine.py runs the same program on Warp)."""
     return rollout.make_rollout_config(
         robot.mj_model.opt.timestep, horizon=HORIZON_S, max_time=MAX_TIME_S, record_com=True
     )
 
 
-@pytest.fixture(scope="module")
-def pushes(robot):
+def make_pushes(robot) -> Push:
+    """This module's batch of B pushes at the CoM height."""
     com_height = float(nominal_data(robot).subtree_com[robot.trunk_body][2] - robot.floor_z)
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     return Push(
@@ -96,6 +96,16 @@ def pushes(robot):
         duration=f32(np.full(B, PUSH_S)),
         height=f32(np.full(B, com_height)),
     )
+
+
+@pytest.fixture(scope="module")
+def config(robot):
+    return make_config(robot)
+
+
+@pytest.fixture(scope="module")
+def pushes(robot):
+    return make_pushes(robot)
 
 
 @pytest.fixture(scope="module")

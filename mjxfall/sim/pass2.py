@@ -31,7 +31,7 @@ from mjxfall.kernels.push import Push, push_start
 from mjxfall.kernels.robot_params import RobotParams
 from mjxfall.sim import controller as ctl
 from mjxfall.sim import execution as ex
-from mjxfall.sim import mjx_state, outcomes, program_memory, rollout, segments
+from mjxfall.sim import engine, mjx_state, outcomes, program_memory, rollout, segments
 from mjxfall.sim import shaping as sh
 from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
 from mjxfall.sim.rollout import Pass1Result, RolloutConfig
@@ -122,7 +122,7 @@ def _env_start(m, latched, eplan: ex.ExecutionPlan, start_done, context, robot, 
 
 
 def _env_pass2(m, push: Push, objects, c: _Carry, k, desired, context, robot, tables: GeomTables,
-               config: RolloutConfig, controller: ctl.Controller):
+               config: RolloutConfig, controller: ctl.Controller, warp=None):
     """Step ``k`` (since the control trigger) of pass 2 of one environment; returns (carry, its record or None)."""
     dt = float(robot.mj_model.opt.timestep)
     floor_z = float(robot.floor_z)
@@ -136,7 +136,7 @@ def _env_pass2(m, push: Push, objects, c: _Carry, k, desired, context, robot, ta
         ctrl, cs_new = ctl.control(m, dk, c.cs, t_exec, desired, context, robot, config, controller, dt)
         return ctrl, rollout.push_wrench(dk, robot, push, floor_z, dt), (cs_new, ctrl, dk)
 
-    dx1, (cs_new, ctrl, dk) = rollout.controlled_step(m, dx0, step_control)
+    dx1, (cs_new, ctrl, dk) = rollout.controlled_step(m, dx0, step_control, warp)
     active = ~c.done
     mon, advance, finished = outcomes.monitor_step(m, dk, dx1, c.mon, active, robot, tables, objects, config,
                                                    push_start(push) + push.duration)
@@ -172,9 +172,10 @@ def _env_pass2(m, push: Push, objects, c: _Carry, k, desired, context, robot, ta
 
 
 def _pass2_run(m, pushes, objects, latched, eplans, desired, com_at_control, start_done, contexts, robot, tables,
-               config, controller):
+               config, controller, warp=None):
     """Pass 2 of the batch, segment by segment until every environment is finished (``segments.run_segments``),
-    or through ``rollout.refill_slots`` environments (``segments.run_refill``).
+    or through ``rollout.refill_slots`` environments (``segments.run_refill``); ``warp``: the WarpEngine of
+    those environments when ``config.impl`` is ``"warp"``.
 
     Returns (final carry, Outcome, recorded path or None, steps simulated).
     """
@@ -183,7 +184,7 @@ def _pass2_run(m, pushes, objects, latched, eplans, desired, com_at_control, sta
     slots = rollout.refill_slots(config, int(start_done.shape[0]))
 
     def step(push, objs, des, cx, cc, k):
-        return _env_pass2(m, push, objs, cc, k, des, cx, robot, tables, config, controller)
+        return _env_pass2(m, push, objs, cc, k, des, cx, robot, tables, config, controller, warp)
 
     final, path, steps_run = segments.run_batch(step, carry, (pushes, objects, desired, contexts), slots=slots,
                                                 n_steps=config.n_steps, segment_steps=config.segment_steps,
@@ -297,8 +298,10 @@ def pass2(
         contexts = shaping_contexts(objects, p1.com_at_control, partial, rp, config.planner.reach_factor)
     args = rollout.placed_like_model(_strong((pushes, objects, latched, _f32_plan(eplans), desired,
                                               jnp.asarray(p1.com_at_control), ~executed, contexts)), mjx_model)
+    warp = engine.engine_for(config.impl, robot, rollout.refill_slots(config, batch), mjx_model)
     final, outcome, path, steps_run = _pass2_jit(mjx_model, *args, robot=robot, tables=tables, config=config,
-                                                 controller=rollout.placed_like_model(_strong(controller), mjx_model))
+                                                 controller=rollout.placed_like_model(_strong(controller), mjx_model),
+                                                 warp=warp)
     outcome = jax.tree.map(
         lambda new, old: jnp.where(executed.reshape(executed.shape + (1,) * (new.ndim - 1)), new, old), outcome,
         p1.outcome,

@@ -75,7 +75,7 @@ from mjxfall.kernels.planner import PlannerConfig, RobotState, default_planner_c
 from mjxfall.kernels.push import Push, push_start
 from mjxfall.kernels.support import capture_point, support_polygon
 from mjxfall.kernels.triggers import collinearity_residual, fall_trigger
-from mjxfall.sim import mjx_state, outcomes, program_memory, segments
+from mjxfall.sim import engine, mjx_state, outcomes, program_memory, segments
 from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
 from mjxfall.sim.pd import joint_pd_torques, torques_to_ctrl
 from mjxfall.sim.pre_fall import PreFall
@@ -129,6 +129,8 @@ class RolloutConfig:
         the joint PD holding the nominal pose.
       fall_confirm_steps: the fall trigger fires once its condition has held
         this many steps in a row (static; 1: at once, the default).
+      impl: the MJX implementation that advances the physics, ``"jax"`` or
+        ``"warp"`` (static; ``mjxfall.sim.engine``).
     """
 
     planner: PlannerConfig
@@ -150,6 +152,7 @@ class RolloutConfig:
     slots: int = _struct.static_field(default=0)
     pre_fall: Optional[PreFall] = None
     fall_confirm_steps: int = _struct.static_field(default=1)
+    impl: str = _struct.static_field(default="jax")
 
 
 def refill_slots(config: RolloutConfig, batch: int) -> int:
@@ -201,6 +204,7 @@ def make_rollout_config(
     slots: int = 0,
     pre_fall: Optional[PreFall] = None,
     fall_confirm_time: float = 0.0,
+    impl: str = "jax",
 ) -> RolloutConfig:
     """A RolloutConfig in user units (s, deg, m) for a model of the given time step (s).
 
@@ -211,7 +215,8 @@ def make_rollout_config(
     environments a batch runs through side by side (``refill_slots``);
     ``pre_fall`` the controller before the fall trigger (None: ``"stand"``);
     ``fall_confirm_time`` (s) how long the fall trigger's condition must hold
-    before it fires (0: at once).
+    before it fires (0: at once); ``impl`` the MJX implementation that steps
+    the physics (``mjxfall.sim.engine``).
     """
     planner = default_planner_config() if planner is None else planner
     max_time = horizon + CAP_BEYOND_HORIZON if max_time is None else max_time
@@ -239,6 +244,7 @@ def make_rollout_config(
         slots=max(0, int(slots)),
         pre_fall=pre_fall,
         fall_confirm_steps=1 + max(0, int(round(fall_confirm_time / timestep))),
+        impl=engine.check_impl(impl),
     )
 
 
@@ -363,7 +369,8 @@ class Pass1Result:
 # One step
 
 
-def controlled_step(m: mjx.Model, dx: mjx.Data, control: Callable[[mjx.Data], tuple]) -> tuple[mjx.Data, object]:
+def controlled_step(m: mjx.Model, dx: mjx.Data, control: Callable[[mjx.Data], tuple],
+                    warp: Optional[engine.WarpEngine] = None) -> tuple[mjx.Data, object]:
     """One MJX step with the control computed from the current state's kinematics.
 
     As MuJoCo's ``mj_step1``; controller; ``mj_step2``: position and
@@ -374,13 +381,22 @@ def controlled_step(m: mjx.Model, dx: mjx.Data, control: Callable[[mjx.Data], tu
     the control saw. Euler, RK4-free models only (RK4 would re-evaluate the
     kinematics): the integrator is the model's Euler or implicitfast.
 
+    With ``warp`` (a :class:`mjxfall.sim.engine.WarpEngine`) the control sees
+    ``engine.kinematics_view`` and one step of MJX's Warp implementation
+    advances the state; the returned data has the same layout.
+
     Args:
-      m: the MJX model. dx: one environment's data.
+      m: the MJX model (JAX implementation). dx: one environment's data.
       control: data -> (ctrl (nu,), xfrc_applied (nbody, 6), aux pytree).
+      warp: None (JAX implementation) or the WarpEngine of the batch.
 
     Returns:
       (next data, aux).
     """
+    if warp is not None:
+        dk = engine.kinematics_view(m, dx)
+        ctrl, xfrc, aux = control(dk)
+        return engine.warp_step(warp, dk, ctrl, xfrc), aux
     dx = mjx.fwd_position(m, dx)
     dx = mjx.sensor_pos(m, dx)
     dx = mjx.fwd_velocity(m, dx)
@@ -520,7 +536,6 @@ def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config:
 
 
 #: The integration state of mjx.Data; everything else is recomputed from it by the next step.
-_STATE_FIELDS = ("qpos", "qvel", "act", "qacc_warmstart", "time")
 
 
 def _keep_state(advance, new: mjx.Data, old: mjx.Data) -> mjx.Data:
@@ -531,7 +546,7 @@ def _keep_state(advance, new: mjx.Data, old: mjx.Data) -> mjx.Data:
     re-runs the same step from the same finite state (its derived fields,
     ``qacc`` included, are never read by the monitor or the controller).
     """
-    return new.replace(**{f: jnp.where(advance, getattr(new, f), getattr(old, f)) for f in _STATE_FIELDS})
+    return new.replace(**{f: jnp.where(advance, getattr(new, f), getattr(old, f)) for f in engine.STATE_FIELDS})
 
 
 def _select(pred, a, b):
@@ -540,7 +555,7 @@ def _select(pred, a, b):
 
 
 def _env_step(m: mjx.Model, push: Push, objects: jax.Array, c: _Carry, k, robot, tables: GeomTables,
-              config: RolloutConfig):
+              config: RolloutConfig, warp: Optional[engine.WarpEngine] = None):
     """Step ``k`` of one environment; returns (carry, this step's record or None)."""
     dt = float(robot.mj_model.opt.timestep)
     floor_z = float(robot.floor_z)
@@ -553,7 +568,7 @@ def _env_step(m: mjx.Model, push: Push, objects: jax.Array, c: _Carry, k, robot,
         ctl, ctrl, fired, com, state = _controller(m, dk, c.ctl, robot, config, dt, push)
         return ctrl, push_wrench(dk, robot, push, floor_z, dt), (ctl, fired, com, state, dk)
 
-    dx1, (ctl, fired, com, state, dk) = controlled_step(m, dx0, control)
+    dx1, (ctl, fired, com, state, dk) = controlled_step(m, dx0, control, warp)
     active = ~c.done
     # Monitor: the state the controller saw (dk's kinematics, time t).
     mon, advance, finished = outcomes.monitor_step(m, dk, dx1, c.mon, active, robot, tables, objects, config,
@@ -593,15 +608,16 @@ def recorded_qpos(path, config: RolloutConfig):
     return None if path is None or "qpos" not in path else path["qpos"][:, :: config.record_every]
 
 
-def _run(m, pushes, objects, carry, robot, tables, config):
+def _run(m, pushes, objects, carry, robot, tables, config, warp=None):
     """The batch's scan, segment by segment until every environment is finished; (final, path, steps run).
 
     With ``refill_slots(config, B) < B`` the pushes run through that many environments
     (``segments.run_refill``); ``steps run`` is then the steps those environments took side by side.
+    ``warp``: the WarpEngine for those environments when ``config.impl`` is ``"warp"``.
     """
 
     def step(push, objs, cc, k):
-        return _env_step(m, push, objs, cc, k, robot, tables, config)
+        return _env_step(m, push, objs, cc, k, robot, tables, config, warp)
 
     return segments.run_batch(step, carry, (pushes, objects), slots=refill_slots(config, int(carry.done.shape[0])),
                               n_steps=config.n_steps, segment_steps=config.segment_steps, done=lambda c: c.done)
@@ -764,7 +780,8 @@ def pass1(m: mjx.Model, robot, pushes: Push, objects, config: RolloutConfig, tab
         states = jax.vmap(lambda v: config.pre_fall.init_state(m, v))(jnp.asarray(pushes.pre_fall_variant))
         carry = carry.replace(ctl=carry.ctl.replace(pre_fall_state=states))
     pushes, objects, carry = placed_like_model((pushes, objects, carry), m)
-    final, path, steps_run = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
+    warp = engine.engine_for(config.impl, robot, refill_slots(config, batch), m)
+    final, path, steps_run = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config, warp=warp)
     return _result(final, path, config, steps_run)
 
 
@@ -809,7 +826,8 @@ def pass2_no_action(
     objects = _broadcast_objects(objects, batch)
     carry = _carry_from_latched_jit(m, placed_like_model(p1, m))
     pushes, objects = placed_like_model((pushes, objects), m)
-    final, _, steps_run = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config)
+    warp = engine.engine_for(config.impl, robot, refill_slots(config, batch), m)
+    final, _, steps_run = _run_jit(m, pushes, objects, carry, robot=robot, tables=tables, config=config, warp=warp)
     res = _result(final, None, config, steps_run)
     keep = p1.control_triggered
     return jax.tree.map(

@@ -88,6 +88,8 @@ PROJECT_ROOT = pathlib.Path(__file__).resolve().parents[2]
 DEFAULT_MODEL = "models/asimo_like.toml"
 MAX_PUSHES = 20_000_000
 TIERS = ("plan", "validate", "oracle")
+#: ``[sim] impl`` values: ``mjxfall.sim.engine.IMPLS`` (not imported here: it loads MuJoCo; a test checks they agree).
+SIM_IMPLS = ("jax", "warp")
 _NAME = re.compile(r"^[A-Za-z0-9_.+-]{1,64}$")
 
 
@@ -472,6 +474,15 @@ class ResolvedController(ControllerTable):
         return data
 
 
+class SimTable(_Strict):
+    """``[sim]``: which MJX implementation runs the validate and oracle tiers' rollouts
+    (``mjxfall.sim.engine``): ``"jax"`` (any device) or ``"warp"`` (MJX's Warp implementation, a CUDA GPU;
+    needs ``pip install 'mjxfall[warp]'``). Left out of the resolved JSON while ``"jax"``, so sweeps that do
+    not set it keep their identity; a Warp dataset is another dataset (its numbers differ by the solvers')."""
+
+    impl: Literal["jax", "warp"] = "jax"
+
+
 class SweepFile(_Strict):
     """A sweep TOML file, validated but not resolved (see :func:`load_sweep`)."""
 
@@ -480,6 +491,7 @@ class SweepFile(_Strict):
     planner: PlannerSettings = Field(default_factory=PlannerSettings)
     rollout: RolloutTable = Field(default_factory=RolloutTable)
     controller: ControllerTable = Field(default_factory=ControllerTable)
+    sim: SimTable = Field(default_factory=SimTable)
 
 
 # --------------------------------------------------------------------------
@@ -570,6 +582,14 @@ class ResolvedConfig(_Strict):
     planner_variants: tuple[PlannerVariant, ...]
     rollout: ResolvedRollout
     controller: ResolvedController
+    sim: SimTable = Field(default_factory=SimTable)
+
+    @model_serializer(mode="wrap")
+    def _without_default_sim(self, handler):
+        data = handler(self)
+        if self.sim.impl == "jax":
+            data.pop("sim", None)
+        return data
 
     @property
     def n_scenarios(self) -> int:
@@ -608,6 +628,7 @@ class ResolvedSweep:
     planner_variants = property(lambda self: self.config.planner_variants)
     rollout = property(lambda self: self.config.rollout)
     controller = property(lambda self: self.config.controller)
+    sim = property(lambda self: self.config.sim)
 
     @property
     def tier(self) -> str:
@@ -876,8 +897,25 @@ def _chunk_size(path, value, tier: str) -> int:
     return int(value)
 
 
-def load_sweep(path: str | pathlib.Path, tier: Optional[str] = None) -> ResolvedSweep:
-    """Read, validate and resolve a sweep file (``tier`` overrides ``[sweep] tier``).
+def _check_impl(field: str, impl: str, tier: str) -> None:
+    """``sim.impl = "warp"`` needs warp-lang (validate and oracle tiers) and runs on one device; ``field``
+    prefixes the one-line error (the file and ``sim.impl``, or ``--impl``)."""
+    if impl != "warp" or tier not in ("validate", "oracle"):
+        return
+    from mjxfall.sim.engine import ImplUnavailable, check_impl
+    from mjxfall.sweep import devices
+
+    try:
+        check_impl(impl)
+    except ImplUnavailable as exc:
+        raise ConfigError(f"{field}: {exc}") from None
+    if devices.chunk_multiple() > 1:
+        raise ConfigError(f"{field}: 'warp' runs on one device and this process sees "
+                          f"{devices.chunk_multiple()}; run one sweep per GPU (CUDA_VISIBLE_DEVICES)")
+
+
+def load_sweep(path: str | pathlib.Path, tier: Optional[str] = None, impl: Optional[str] = None) -> ResolvedSweep:
+    """Read, validate and resolve a sweep file (``tier`` overrides ``[sweep] tier``, ``impl`` ``[sim] impl``).
 
     Raises:
       ConfigError: one line naming the file and the field.
@@ -926,6 +964,10 @@ def load_sweep(path: str | pathlib.Path, tier: Optional[str] = None) -> Resolved
                 )
 
     tier = tier or spec.sweep.tier
+    if impl is not None and impl not in SIM_IMPLS:
+        raise ConfigError(f"--impl: must be one of {', '.join(SIM_IMPLS)} (got {impl!r})")
+    sim = spec.sim if impl is None else SimTable(impl=impl)
+    _check_impl(f"{path}: sim.impl" if impl is None else "--impl", sim.impl, tier)
     grid = ResolvedGrid(
         directions_deg=_axis_values(g.directions_deg),
         forces_n=_axis_values(g.forces_n),
@@ -947,6 +989,7 @@ def load_sweep(path: str | pathlib.Path, tier: Optional[str] = None) -> Resolved
         planner_variants=variants,
         rollout=spec.rollout.resolved(),
         controller=_resolve_controller(path, spec.controller, base),
+        sim=sim,
     )
     _check_gait(path, config, [p for _, p in found])
     if config.n_scenarios > MAX_PUSHES:
