@@ -232,15 +232,17 @@ def main(argv=None) -> int:
                             objects=setup.objects.tolist(), seed=args.seed, repeats=args.repeats)
     bare_jax = VB.make_bare_rollout(setup.n_steps)
     c_cache: dict = {}
+    out.parent.mkdir(parents=True, exist_ok=True)
     for batch in sorted(args.batch):
         for impl in args.impl:
             report["rows"].append(bench_impl(impl, batch, args, pushes_all, bare_jax))
             jax.clear_caches()
+            ratios(report)
+            out.write_text(json.dumps(report, indent=2, default=float) + "\n")
         c = c_row(args, batch, setup.n_steps, c_cache)
         if c:
             report["c"][str(batch)] = c
         ratios(report)
-        out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=2, default=float) + "\n")
     print_table(report)
     print(f"wrote {out}")
