@@ -55,20 +55,27 @@ from mjxfall.sim import pass2 as P2  # noqa: E402
 from mjxfall.sim import validate as V  # noqa: E402
 from mjxfall.sim.controller import controller_for  # noqa: E402
 
-PROGRAMS = ("bare", "pass1", "pass2", "validate")
-LABELS = {"bare": "bare mjx.step scan (pushed, zero ctrl)", "pass1": "pass1 (controller in loop)",
+PROGRAMS = ("bare", "bare_template", "pass1", "pass2", "validate")
+LABELS = {"bare": "bare mjx.step scan (pushed, zero ctrl)",
+          "bare_template": "bare, data from the template each step", "pass1": "pass1 (controller in loop)",
           "pass2": "pass2 (full controller)", "validate": "validate() = p1+plan+p2", "c": "MuJoCo C rollout"}
 CONTROLLER = "all"
 
 
-def make_bare_warp_rollout(n_steps: int):
-    """``jit(vmap(lax.scan(mjx.step)))`` of the Warp implementation: (WarpEngine, qpos (B, nq), qvel (B, nv)) -> qpos."""
+def make_bare_warp_rollout(n_steps: int, per_step_template: bool):
+    """``jit(vmap(lax.scan(mjx.step)))`` of the Warp implementation: (WarpEngine, qpos (B, nq), qvel (B, nv)) -> qpos.
 
+    ``per_step_template``: each step's data is the engine's template with the
+    state put in (as pass 1 and pass 2 step), else the Warp data is carried
+    through the scan (the bare step).
+    """
     def run(eng, qpos, qvel):
         def one(q, v):
             d = eng.template.replace(qpos=q, qvel=v)
 
             def body(dk, _):
+                if per_step_template:
+                    dk = eng.template.replace(**{f: getattr(dk, f) for f in engine.STATE_FIELDS})
                 return mjx.step(eng.model, dk), None
 
             return jax.lax.scan(body, d, None, length=n_steps)[0].qpos
@@ -98,9 +105,13 @@ def bench_impl(impl: str, batch: int, args, pushes_all: dict, bare_jax) -> dict:
         t = VB.time_program(lambda i: bare_jax(setup.mx, d0), 1, args.repeats, args.max_timing_s)
     else:
         eng = engine.warp_engine(setup.robot, batch)
-        bare_warp = make_bare_warp_rollout(T)
+        bare_warp = make_bare_warp_rollout(T, per_step_template=False)
         t = VB.time_program(lambda i: bare_warp(eng, d0.qpos, d0.qvel), 1, args.repeats, args.max_timing_s)
     finish("bare", t, env_steps)
+    if impl == "warp":
+        bare_template = make_bare_warp_rollout(T, per_step_template=True)
+        t = VB.time_program(lambda i: bare_template(eng, d0.qpos, d0.qvel), 1, args.repeats, args.max_timing_s)
+        finish("bare_template", t, env_steps)
 
     p1 = {}
 
