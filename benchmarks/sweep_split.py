@@ -52,7 +52,7 @@ from benchmarks.validate import compile_events  # noqa: E402
 STAGES = ("setup", "transfer", "pass1", "planner", "pass2", "outcomes", "rows", "parquet")
 
 
-def run_chunk(config_path: str, size_limit: int | None) -> tuple[dict, dict, int, dict]:
+def run_chunk(config_path: str, size_limit: int | None, impl: str | None = None) -> tuple[dict, dict, int, dict]:
     """One chunk, stage by stage: ({stage: seconds}, {stage: compile events}, pushes, summary)."""
     from mjxfall.sim import outcomes, rollout
     from mjxfall.sim.controller import controller_for
@@ -74,7 +74,7 @@ def run_chunk(config_path: str, size_limit: int | None) -> tuple[dict, dict, int
         return out
 
     def setup():
-        config = load_sweep(config_path)
+        config = load_sweep(config_path, impl=impl)
         ctx = runner.context(config, 0, 0)
         state.update(config=config, ctx=ctx)
         return ctx.mx
@@ -127,6 +127,7 @@ def main(argv=None) -> int:
     parser.add_argument("--pushes", type=int, default=None, help="at most this many pushes of the first chunk")
     parser.add_argument("--cache-dir", default=None, help="persistent compile cache (default: MJXFALL_CACHE_DIR)")
     parser.add_argument("--label", default="", help="a name for this process's record (cold, warm)")
+    parser.add_argument("--impl", default=None, choices=("jax", "warp"), help="the MJX implementation (default: the file's)")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     cache = args.cache_dir or os.environ.get("MJXFALL_CACHE_DIR")
@@ -136,9 +137,9 @@ def main(argv=None) -> int:
 
         enable_compile_cache(cache)
     files_before = sum(1 for _ in pathlib.Path(cache).rglob("*")) if cache and pathlib.Path(cache).exists() else 0
-    first, first_events, size, summary = run_chunk(args.config, args.pushes)
-    second, _, _, _ = run_chunk(args.config, args.pushes)
-    record = dict(label=args.label, config=args.config, pushes=size, cache_dir=cache, cache_files_before=files_before,
+    first, first_events, size, summary = run_chunk(args.config, args.pushes, args.impl)
+    second, _, _, _ = run_chunk(args.config, args.pushes, args.impl)
+    record = dict(label=args.label, config=args.config, impl=args.impl or "file", pushes=size, cache_dir=cache, cache_files_before=files_before,
                   machine=machine_info("mujoco", "mujoco-mjx"), first_run_s=first, second_run_s=second,
                   first_run_compile_events=first_events, **summary)
     print(f"\n{size:,} pushes, controller {summary['variant']}, pass 1 ran {summary['pass1_steps_run']} and pass 2 "
