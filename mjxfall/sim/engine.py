@@ -172,4 +172,3 @@ def engine_for(impl: str, robot, worlds: int, m: mjx.Model) -> Optional[WarpEngi
 
 __all__ = ["IMPLS", "ImplUnavailable", "STATE_FIELDS", "WarpEngine", "check_impl", "contact_capacity", "engine_for",
            "kinematics_view", "warp_engine", "warp_installed", "warp_step"]
-

@@ -535,9 +535,6 @@ def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config:
     return new, ctrl, fired, com, state
 
 
-#: The integration state of mjx.Data; everything else is recomputed from it by the next step.
-
-
 def _keep_state(advance, new: mjx.Data, old: mjx.Data) -> mjx.Data:
     """``new`` where ``advance``, else ``new`` with ``old``'s integration state.
 
@@ -747,10 +744,9 @@ def placed_like_model(tree, m: mjx.Model):
     the model is gives both one program. Sharded models and leaves are left as they are.
     """
     tree = jax.tree.map(jnp.asarray, tree)
-    leaf = next((x for x in jax.tree.leaves(m) if isinstance(x, jax.Array)), None)
-    if leaf is None or not leaf.committed or len(leaf.devices()) != 1:
+    device = engine.model_device(m)
+    if device is None:
         return tree
-    device = next(iter(leaf.devices()))
     return jax.tree.map(lambda x: x if x.committed else jax.device_put(x, device), tree)
 
 
