@@ -144,7 +144,8 @@ variant = "placement"
 
 
 def test_warp_sweep_through_the_cli(tmp_path, capsys):
-    """``--impl warp`` runs the validate tier end to end: the same Parquet schema, a dataset of its own."""
+    """``--impl warp`` runs the validate tier end to end: the same Parquet schema, a dataset of its own, a report
+    that says which implementation ran."""
     cfg = _write(tmp_path, "warp.toml", WARP_SWEEP)
     out = tmp_path / "warp"
     rc, _, err = _run(["sweep", cfg, "--out", out, "--impl", "warp", "--quiet"], capsys)
@@ -157,6 +158,9 @@ def test_warp_sweep_through_the_cli(tmp_path, capsys):
     assert manifest["config"]["sim"] == {"impl": "warp"}
     assert (frame["baseline_status"] == "fell").all()
     assert frame["controller_touchdown_time_s"].notna().all()
+    rc, _, err = _run(["report", out, "--out", tmp_path / "report", "--no-filmstrip"], capsys)
+    assert rc == 0, err
+    assert "MJX's Warp implementation (sim.impl = warp)" in (tmp_path / "report" / "report.md").read_text()
     # The JAX implementation's dataset of the same file is another dataset: not mixed into this folder.
     rc, _, err = _run(["sweep", cfg, "--out", out, "--quiet"], capsys)
     assert rc != 0 and "config" in err, err

@@ -588,7 +588,8 @@ def report_meta(frame: pd.DataFrame, manifest: store.Manifest, results, title: O
         "config_sha256": cfg.sha256,
         "source": cfg.source,
         "versions": ", ".join(f"{k} {v}" for k, v in manifest.versions.items() if v),
-        "device": "{platform} ({kind}) x{count}".format(**device),
+        "device": "{platform} ({kind}) x{count}".format(**device)
+                  + ("; MJX's Warp implementation (sim.impl = warp)" if cfg.sim.impl == "warp" else ""),
         "grid": (f"{len(grid.directions_deg)} directions x {len(grid.forces_n)} forces x "
                  f"{len(grid.durations_s)} durations x {max(1, len(grid.heights_m))} heights"
                  + (f" x {len(grid.push_times_s)} push times" if len(grid.push_times_s) > 1 else "")
