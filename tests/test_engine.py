@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -195,3 +196,18 @@ def test_an_unknown_implementation_names_the_field(tmp_path, capsys):
     rc, _, err = _run(["sweep", ok, "--out", tmp_path / "out", "--impl", "cuda"], capsys)
     assert rc == 2 and err.startswith("error: --impl: must be one of jax, warp"), err
     assert not (tmp_path / "out").exists()
+
+
+def test_warp_on_several_devices_is_one_line_and_writes_nothing(tmp_path):
+    """Warp runs on one device: a process that sees four (CPU host devices here) is told so before anything runs."""
+    cfg = _write(tmp_path, "warp.toml", WARP_SWEEP.replace("chunk_size = 4", "chunk_size = 8"))
+    out = tmp_path / "out"
+    env = dict(os.environ,
+               XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4".strip())
+    proc = subprocess.run([sys.executable, "-m", "mjxfall.cli", "sweep", str(cfg), "--out", str(out), "--impl", "warp",
+                           "--quiet"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --impl: 'warp' runs on one device"), proc.stderr
+    assert "sees 4" in lines[0]
+    assert not out.exists()
