@@ -163,9 +163,10 @@ def c_row(args, batch: int, n_steps: int, cache: dict) -> dict | None:
     finally:
         roll.close()
     med = float(np.median(times))
-    cache[n] = dict(envs_timed=n, nthread=roll.nthread, pass_times_s=times, median_s=med, env_steps_per_s=n * n_steps / med)
-    print(f"  C    batch {batch:,}: {cache[n]['env_steps_per_s']:,.0f} env-steps/s on {n:,} envs ({roll.nthread} threads)",
-          flush=True)
+    cache[n] = dict(envs_timed=n, nthread=roll.nthread, pass_times_s=times, median_s=med,
+                    env_steps_per_s=n * n_steps / med)
+    print(f"  C    batch {batch:,}: {cache[n]['env_steps_per_s']:,.0f} env-steps/s on {n:,} envs "
+          f"({roll.nthread} threads)", flush=True)
     return cache[n]
 
 

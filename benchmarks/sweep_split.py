@@ -127,7 +127,8 @@ def main(argv=None) -> int:
     parser.add_argument("--pushes", type=int, default=None, help="at most this many pushes of the first chunk")
     parser.add_argument("--cache-dir", default=None, help="persistent compile cache (default: MJXFALL_CACHE_DIR)")
     parser.add_argument("--label", default="", help="a name for this process's record (cold, warm)")
-    parser.add_argument("--impl", default=None, choices=("jax", "warp"), help="the MJX implementation (default: the file's)")
+    parser.add_argument("--impl", default=None, choices=("jax", "warp"),
+                        help="the MJX implementation (default: the file's [sim] impl)")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     cache = args.cache_dir or os.environ.get("MJXFALL_CACHE_DIR")
@@ -139,7 +140,8 @@ def main(argv=None) -> int:
     files_before = sum(1 for _ in pathlib.Path(cache).rglob("*")) if cache and pathlib.Path(cache).exists() else 0
     first, first_events, size, summary = run_chunk(args.config, args.pushes, args.impl)
     second, _, _, _ = run_chunk(args.config, args.pushes, args.impl)
-    record = dict(label=args.label, config=args.config, impl=args.impl or "file", pushes=size, cache_dir=cache, cache_files_before=files_before,
+    record = dict(label=args.label, config=args.config, impl=args.impl or "file", pushes=size, cache_dir=cache,
+                  cache_files_before=files_before,
                   machine=machine_info("mujoco", "mujoco-mjx"), first_run_s=first, second_run_s=second,
                   first_run_compile_events=first_events, **summary)
     print(f"\n{size:,} pushes, controller {summary['variant']}, pass 1 ran {summary['pass1_steps_run']} and pass 2 "

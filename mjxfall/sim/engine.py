@@ -80,9 +80,9 @@ def check_impl(impl: str) -> str:
     return impl
 
 
-def contact_capacity(mx: mjx.Model) -> tuple[int, int]:
-    """(contacts, constraint rows) the JAX implementation allocates for one environment of ``mx``."""
-    d = mjx.make_data(mx)
+def contact_capacity(mj_model) -> tuple[int, int]:
+    """(contacts, constraint rows) the JAX implementation allocates for one environment of ``mj_model``."""
+    d = mjx.make_data(mj_model, impl="jax")
     return int(d._impl.contact.dist.shape[0]), int(d._impl.efc_J.shape[0])
 
 
@@ -101,7 +101,7 @@ def warp_engine(robot, worlds: int, device: Optional[jax.Device] = None) -> Warp
         warp.config.log_level = max(int(warp.config.log_level), int(warp.LOG_WARNING))
     else:  # warp-lang before 1.12
         warp.config.quiet = True
-    ncon, nefc = contact_capacity(mjx.put_model(robot.mj_model, impl="jax", device=device))
+    ncon, nefc = contact_capacity(robot.mj_model)
     model = mjx.put_model(robot.mj_model, impl="warp", device=device)
     model = model.tree_replace({"opt._impl.warn_overflow": _quiet_overflows(model.opt._impl.warn_overflow)})
     template = mjx.make_data(robot.mj_model, impl="warp", device=device, naconmax=max(1, int(worlds) * ncon),

@@ -480,7 +480,7 @@ class SimTable(_Strict):
     needs ``pip install 'mjxfall[warp]'``). Left out of the resolved JSON while ``"jax"``, so sweeps that do
     not set it keep their identity; a Warp dataset is another dataset (its numbers differ by the solvers')."""
 
-    impl: Literal["jax", "warp"] = "jax"
+    impl: Literal[SIM_IMPLS] = "jax"
 
 
 class SweepFile(_Strict):

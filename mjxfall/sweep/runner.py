@@ -90,13 +90,6 @@ def _mjx_model(robot):
     return mjx.put_model(robot.mj_model)
 
 
-def _check_warp_model(robot) -> None:
-    """MJX's Warp implementation accepts the model (``[sim] impl = "warp"``): put_model and a one-world Data."""
-    from mjxfall.sim.engine import warp_engine
-
-    warp_engine(robot, 1)
-
-
 def check_models_run_in_mjx(config: ResolvedSweep) -> None:
     """The cheap model checks, before anything is written: every model's nominal pose has its CoM over
     its soles (every tier), and goes into MJX (validate and oracle tiers).
@@ -125,8 +118,10 @@ def check_models_run_in_mjx(config: ResolvedSweep) -> None:
                               f"(mujoco.mjx.put_model: {refusal_text(exc)}); the {config.tier} tier needs "
                               f"it, the plan tier does not") from None
         if config.sim.impl == "warp":
+            from mjxfall.sim.engine import warp_engine
+
             try:
-                _check_warp_model(robot)
+                warp_engine(robot, 1)  # put_model(impl="warp") and a one-world Data
             except MJX_REFUSALS as exc:
                 raise ConfigError(f"{config.source}: sim.impl: model '{model.name}' cannot run in MJX's Warp "
                                   f"implementation (mujoco.mjx.put_model(impl='warp'): {refusal_text(exc)}); "
@@ -156,8 +151,8 @@ def rollout_config(config: ResolvedSweep, robot, planner, **record):
     """The RolloutConfig of a resolved sweep's ``[rollout]`` table for one robot and planner variant.
 
     Its ``slots`` are ``devices.rollout_slots`` of the chunk (no refill where ``record`` asks for paths); its
-    ``pre_fall`` the sweep's ``[controller] pre_fall`` (``config.pre_fall_of``); its ``impl`` ``[sim] impl``. ``max_time_s`` counts from
-    the push: the cap is the latest push time plus it.
+    ``pre_fall`` the sweep's ``[controller] pre_fall`` (``config.pre_fall_of``); its ``impl`` ``[sim] impl``.
+    ``max_time_s`` counts from the push: the cap is the latest push time plus it.
     """
     from mjxfall.sim.rollout import make_rollout_config
     from mjxfall.sweep.config import pre_fall_of
