@@ -13,16 +13,15 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
 
-# The demo keeps its compiled programs in the checkout's cache folder, beside the tests' (which compile with
-# other XLA flags, tests/conftest.py, so the two do not share entries).
-demo: export MJXFALL_CACHE_DIR := $(CURDIR)/.cache/jax
+# The demo keeps its compiled programs in the CLI's default cache folder (~/.cache/mjxfall/jax), the tests in
+# ~/.cache/mjxfall/jax-tests (tests/conftest.py): a later run on this machine, from any clone, loads them.
 demo: $(STAMP)
 	$(VENV)/bin/mjxfall scene sweeps/figure1_scene.toml --out out/figure1_scene.png
 	$(VENV)/bin/mjxfall sweep sweeps/quick.toml --out out/quick
 	$(VENV)/bin/mjxfall report out/quick --out out/quick_report
 
 # Two workers, a test file each at a time (its module fixtures stay in one process); the
-# compiled programs are shared between them through the persistent compile cache.
+# compiled programs are shared between them, and with later runs, through the persistent compile cache.
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile
 

@@ -1,10 +1,19 @@
 """Shared test set-up: XLA:CPU's compile flags, JAX's persistent compilation cache, and compiled programs
 released per module.
 
-The cache lives in ``.cache/jax`` of the checkout (``MJXFALL_TEST_CACHE``
-moves it) and is exported as ``MJXFALL_CACHE_DIR``, so that subprocesses and
-Ray workers started by the tests, and later modules compiling the same
-programs, find them there.
+The cache lives outside the checkout, in ``$XDG_CACHE_HOME/mjxfall/jax-tests``
+(else ``~/.cache/mjxfall/jax-tests``; ``MJXFALL_TEST_CACHE`` moves it), so that
+a later run of the suite on the same machine, from this checkout or a fresh
+clone, loads the programs an earlier run compiled; its entries are keyed by
+the program, the XLA flags and the JAX version, so a changed program only
+misses. It is exported as ``MJXFALL_CACHE_DIR``, so that subprocesses and Ray
+workers started by the tests, and later modules compiling the same programs,
+find them there. Every program is kept, however fast it compiled: the suite
+compiles thousands of small programs (eager operations on arrays among them)
+in well under a second each, and loading them is faster still (a warm suite
+took 408 s with them, 467 s with only the programs that compiled in over a
+second). At the start of a run the folder is cut to ``CACHE_LIMIT_BYTES``,
+the least recently written entries first.
 """
 
 import gc
@@ -23,11 +32,36 @@ os.environ["XLA_FLAGS"] = " ".join(
 import jax  # noqa: E402 (after XLA_FLAGS)
 import pytest
 
-_CACHE = pathlib.Path(os.environ.get("MJXFALL_TEST_CACHE", pathlib.Path(__file__).parent.parent / ".cache" / "jax"))
+#: The test cache's size bound (its programs and their access-time files), bytes.
+CACHE_LIMIT_BYTES = 2 * 1024**3
+
+
+def _test_cache_dir() -> pathlib.Path:
+    """``$MJXFALL_TEST_CACHE``, else ``$XDG_CACHE_HOME/mjxfall/jax-tests``, else ``~/.cache/mjxfall/jax-tests``."""
+    if os.environ.get("MJXFALL_TEST_CACHE"):
+        return pathlib.Path(os.environ["MJXFALL_TEST_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return pathlib.Path(base) / "mjxfall" / "jax-tests"
+
+
+def prune_cache(folder: pathlib.Path, limit: int) -> None:
+    """Delete the oldest files (by modification time) until the folder holds at most ``limit`` bytes."""
+    files = sorted((p for p in folder.iterdir() if p.is_file()), key=lambda p: p.stat().st_mtime)
+    total = sum(p.stat().st_size for p in files)
+    for p in files:
+        if total <= limit:
+            break
+        total -= p.stat().st_size
+        p.unlink(missing_ok=True)
+
+
+_CACHE = _test_cache_dir()
 _CACHE.mkdir(parents=True, exist_ok=True)
+if "PYTEST_XDIST_WORKER" not in os.environ:  # once per run, before any worker reads the folder
+    prune_cache(_CACHE, CACHE_LIMIT_BYTES)
 os.environ["MJXFALL_CACHE_DIR"] = str(_CACHE)
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 
 
