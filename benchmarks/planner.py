@@ -26,6 +26,12 @@ Method:
   at a time (float64), once in full (the same work as the kernel) and once
   "lazy" (no plan without a fall trigger, no landing pendulum for an invalid
   step); its results are checked against the kernel's on those pushes.
+- Traffic (the JSON's ``traffic`` block, at the largest batch): the bytes
+  the kernel must move per push (the Push in, every leaf of its result out;
+  scene, robot and config are program constants), against the default
+  device's streaming bandwidth measured in the same run (a jitted ``x + 1``
+  over 1 GiB, 256 MiB on a CPU): how far the planner is from the
+  memory-bandwidth limit, and the pendulum steps per second it runs.
 - ``--profile`` (on by default) also times the pendulum alone
   (``predict_fall`` on as many (state, polygon) pairs as the planner solves)
   and counts the NumPy loop's pendulum steps, to show where the time goes.
@@ -247,6 +253,48 @@ def time_batch(kernels: dict, objects, robot, config, pushes, batch: int, max_ca
     )
 
 
+def stream_bandwidth(repeats: int = 5) -> dict:
+    """The default device's streaming bandwidth: a jitted ``x + 1`` over one float32 array (read once, written
+    once), 1 GiB on an accelerator and 256 MiB on a CPU; bytes/s of the median call."""
+    device = jax.local_devices()[0]
+    n = (1 << 28) if device.platform != "cpu" else (1 << 26)
+    x = jax.device_put(jnp.zeros((n,), jnp.float32), device)
+    add_one = jax.jit(lambda a: a + 1.0)
+    jax.block_until_ready(add_one(x))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(add_one(x))
+        times.append(time.perf_counter() - t0)
+    moved = 2 * 4 * n
+    return dict(array_bytes=4 * n, bytes_per_call=moved, median_s=statistics.median(times),
+                bytes_per_s=moved / statistics.median(times))
+
+
+def traffic(compiled, sample, row: dict, pendulum_steps_per_push: int, bandwidth: dict) -> dict:
+    """What the kernel must move per push, against what the device can stream.
+
+    ``io_bytes_per_push``: the kernel's inputs (the Push) and outputs (every
+    leaf of its result) per push; the scene, robot and config are constants
+    of the program. At the measured rate that is ``io_bytes_per_s``, a
+    fraction ``bandwidth_fraction`` of the streaming bandwidth: the floor of
+    device-memory traffic, since every intermediate of the pendulum steps can
+    stay on chip. ``lane_steps_per_s``: pendulum RK4 steps (every candidate,
+    masked or not) per second.
+    """
+    out = jax.block_until_ready(compiled(sample))
+    call = row["call_batch"]
+    in_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(sample)) / call
+    out_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(out)) / call
+    rate = row["pushes_per_s_median"]
+    io = in_bytes + out_bytes
+    return dict(batch=row["batch"], input_bytes_per_push=in_bytes, output_bytes_per_push=out_bytes,
+                io_bytes_per_push=io, io_bytes_per_s=io * rate, stream_bytes_per_s=bandwidth["bytes_per_s"],
+                bandwidth_fraction=io * rate / bandwidth["bytes_per_s"],
+                pendulum_steps_per_push=pendulum_steps_per_push, lane_steps_per_s=pendulum_steps_per_push * rate,
+                pushes_per_s_at_full_bandwidth=bandwidth["bytes_per_s"] / io)
+
+
 def numpy_baseline(objects, robot, config, pushes, count: int, lazy: bool):
     robot_np = numpy_planner.numpy_robot(robot, np.float64)
     config_np = numpy_planner.numpy_config(config, np.float64)
@@ -405,6 +453,12 @@ def print_report(report: dict) -> None:
               f"{report['cached_compile']['call_batch']:,}): " + ", ".join(
                   f"{r['process']} {r['total_s']:.2f} s (files {r['cache_files_before']}->{r['cache_files_after']})"
                   for r in runs))
+    t = report["traffic"]
+    print(f"traffic at batch {t['batch']:,}: {t['io_bytes_per_push']:,.0f} bytes in and out per push "
+          f"({t['input_bytes_per_push']:.0f} in, {t['output_bytes_per_push']:,.0f} out) = {t['io_bytes_per_s'] / 1e9:.3f} GB/s, "
+          f"{100 * t['bandwidth_fraction']:.3f} % of the {t['stream_bytes_per_s'] / 1e9:,.1f} GB/s the device streams "
+          f"(that bandwidth alone would allow {t['pushes_per_s_at_full_bandwidth']:,.0f} pushes/s); "
+          f"{t['lane_steps_per_s']:,.3g} pendulum steps/s")
     if report.get("profile"):
         p = report["profile"]
         print(f"profile ({p['pushes']} pushes x {p['pendulum_solves_per_push']} pendulums x {p['steps_per_solve']} steps): "
@@ -491,6 +545,10 @@ def main(argv=None) -> int:
         jax=jax_rows,
         numpy=numpy_report,
     )
+    largest = max(jax_rows, key=lambda r: r["batch"])
+    sample = _push(pushes, 0, largest["call_batch"], largest["call_batch"], sharding)
+    report["traffic"] = traffic(kernels[largest["call_batch"]], sample, largest,
+                                report["kernel_pendulum_steps_per_push"], stream_bandwidth())
     if not args.no_profile:
         prof = profile_pendulum(robot, config, pushes, args.profile_batch, args.repeats)
         planner_row = next((r for r in jax_rows if r["batch"] == args.profile_batch), None)
