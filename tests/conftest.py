@@ -32,7 +32,7 @@ os.environ["XLA_FLAGS"] = " ".join(
 import jax  # noqa: E402 (after XLA_FLAGS)
 import pytest
 
-#: The test cache's size bound (its programs and their access-time files), bytes.
+#: The test cache's size bound, bytes (a whole suite's programs take about 62 MB).
 CACHE_LIMIT_BYTES = 2 * 1024**3
 
 
