@@ -63,6 +63,10 @@ os.environ["MJXFALL_CACHE_DIR"] = str(_CACHE)
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+# JAX's default also points XLA's own caches (GPU autotuning) into the cache folder, and that path then enters
+# every entry's key: a copied or moved folder would miss every entry. The suite runs on the CPU, where those caches
+# hold nothing.
+jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
 
 
 @pytest.fixture(scope="module", autouse=True)
