@@ -48,6 +48,7 @@ import pandas as pd  # noqa: E402
 
 from benchmarks._machine import machine_info  # noqa: E402
 from benchmarks.validate import compile_events  # noqa: E402
+from mjxfall.sim import engine  # noqa: E402
 
 STAGES = ("setup", "transfer", "pass1", "planner", "pass2", "outcomes", "rows", "parquet")
 
@@ -127,7 +128,7 @@ def main(argv=None) -> int:
     parser.add_argument("--pushes", type=int, default=None, help="at most this many pushes of the first chunk")
     parser.add_argument("--cache-dir", default=None, help="persistent compile cache (default: MJXFALL_CACHE_DIR)")
     parser.add_argument("--label", default="", help="a name for this process's record (cold, warm)")
-    parser.add_argument("--impl", default=None, choices=("jax", "warp"),
+    parser.add_argument("--impl", default=None, choices=engine.IMPLS,
                         help="the MJX implementation (default: the file's [sim] impl)")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)

@@ -38,10 +38,11 @@ CACHE_LIMIT_BYTES = 2 * 1024**3
 
 def _test_cache_dir() -> pathlib.Path:
     """``$MJXFALL_TEST_CACHE``, else ``$XDG_CACHE_HOME/mjxfall/jax-tests``, else ``~/.cache/mjxfall/jax-tests``."""
+    from mjxfall.sweep.devices import cache_home
+
     if os.environ.get("MJXFALL_TEST_CACHE"):
         return pathlib.Path(os.environ["MJXFALL_TEST_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return pathlib.Path(base) / "mjxfall" / "jax-tests"
+    return cache_home() / "jax-tests"
 
 
 def prune_cache(folder: pathlib.Path, limit: int) -> None:

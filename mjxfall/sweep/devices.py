@@ -155,13 +155,17 @@ def auto_chunk_size(per_env_bytes: float, devices: Optional[Sequence] = None, ma
     return (1 << (per_device.bit_length() - 1)) * len(devices)
 
 
+def cache_home() -> pathlib.Path:
+    """``$XDG_CACHE_HOME/mjxfall``, else ``~/.cache/mjxfall``: the folder of mjxfall's caches."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return pathlib.Path(base) / "mjxfall"
+
+
 def default_cache_dir() -> Optional[pathlib.Path]:
-    """``$MJXFALL_CACHE_DIR`` (the empty string: no cache, None), else
-    ``$XDG_CACHE_HOME/mjxfall/jax``, else ``~/.cache/mjxfall/jax``."""
+    """``$MJXFALL_CACHE_DIR`` (the empty string: no cache, None), else ``cache_home() / "jax"``."""
     if CACHE_ENV in os.environ:
         return pathlib.Path(os.environ[CACHE_ENV]) if os.environ[CACHE_ENV] else None
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return pathlib.Path(base) / "mjxfall" / "jax"
+    return cache_home() / "jax"
 
 
 def enable_compilation_cache(path: Optional[os.PathLike] = None) -> Optional[pathlib.Path]:
@@ -190,6 +194,7 @@ __all__ = [
     "auto_chunk_size",
     "batch_sharding",
     "bytes_per_env",
+    "cache_home",
     "chunk_multiple",
     "default_cache_dir",
     "device_memory_bytes",
