@@ -70,7 +70,8 @@ from benchmarks import numpy_planner  # noqa: E402
 from benchmarks._machine import count_files, machine_info  # noqa: E402
 from mjxfall.kernels import pendulum as pendulum_kernel  # noqa: E402
 from mjxfall.kernels.pendulum import predict_fall  # noqa: E402
-from mjxfall.kernels.planner import PLANNER_DEFAULTS, make_planner_config  # noqa: E402
+from mjxfall.kernels.pendulum_pallas import predict_fall_end  # noqa: E402
+from mjxfall.kernels.planner import PENDULUM_KERNELS, PLANNER_DEFAULTS, make_planner_config  # noqa: E402
 from mjxfall.kernels.push import Push, plan_push  # noqa: E402
 from mjxfall.kernels.robot_params import RobotParams  # noqa: E402
 from mjxfall.robot.asimo_like import asimo_like_params  # noqa: E402
@@ -216,11 +217,12 @@ def time_batch(kernels: dict, objects, robot, config, pushes, batch: int, max_ca
     n_calls = -(-batch // call)
     chunks = [_push(pushes, i * call, min((i + 1) * call, batch), call, sharding) for i in range(n_calls)]
     compile_info = None
-    if call not in kernels:
+    key = (config.pendulum, call)
+    if key not in kernels:
         info = _compile(make_kernel(objects, robot, config), chunks[0])
-        kernels[call] = info.pop("compiled")
+        kernels[key] = info.pop("compiled")
         compile_info = info
-    compiled = kernels[call]
+    compiled = kernels[key]
 
     def one_pass():
         t0, c0 = time.perf_counter(), time.process_time()
@@ -240,6 +242,7 @@ def time_batch(kernels: dict, objects, robot, config, pushes, batch: int, max_ca
     return dict(
         process_cpu_s=[c for _, c in passes],
         pushes_per_cpu_s_median=batch / statistics.median([c for _, c in passes]),
+        pendulum=config.pendulum,
         batch=batch,
         call_batch=call,
         calls=n_calls,
@@ -293,6 +296,38 @@ def traffic(compiled, sample, row: dict, pendulum_steps_per_push: int, bandwidth
                 bandwidth_fraction=io * rate / bandwidth["bytes_per_s"],
                 pendulum_steps_per_push=pendulum_steps_per_push, lane_steps_per_s=pendulum_steps_per_push * rate,
                 pushes_per_s_at_full_bandwidth=bandwidth["bytes_per_s"] / io)
+
+
+def kernel_agreement(kernels: dict, names, pushes, sharding=None) -> dict:
+    """Each pendulum kernel's plans against the first one's, on the largest call shape they share.
+
+    Counts pushes whose chosen candidate or strategy differ and candidates
+    whose ``caught``/``falls``/``valid`` flags differ; the largest and 99th
+    percentile differences of the candidates' predicted directions (valid
+    candidates, rad) and times (s).
+    """
+    call = max(set.intersection(*({c for p, c in kernels if p == name} for name in names)))
+    sample = _push(pushes, 0, call, call, sharding)
+    reference = jax.device_get(kernels[names[0], call](sample))
+    result = {}
+    for name in names[1:]:
+        other = jax.device_get(kernels[name, call](sample))
+        ref_c, new_c = reference.plan.candidates, other.plan.candidates
+        falls = np.asarray(reference.trigger.falls)
+        valid = np.asarray(ref_c.valid) & np.asarray(new_c.valid) & falls[:, None]
+        turn = np.abs(np.angle(np.exp(1j * (np.asarray(new_c.direction, np.float64) - np.asarray(ref_c.direction)))))[valid]
+        dt = np.abs(np.asarray(new_c.time, np.float64) - np.asarray(ref_c.time))[valid]
+        result[name] = dict(
+            against=names[0], pushes=call, falling_pushes=int(falls.sum()), candidates_compared=int(valid.sum()),
+            chosen_mismatches=int((np.asarray(reference.plan.chosen) != np.asarray(other.plan.chosen))[falls].sum()),
+            strategy_mismatches=int((np.asarray(reference.plan.strategy) != np.asarray(other.plan.strategy))[falls].sum()),
+            **{f"{flag}_mismatches": int((np.asarray(getattr(ref_c, flag)) != np.asarray(getattr(new_c, flag)))[falls].sum())
+               for flag in ("valid", "falls", "caught")},
+            direction_diff_rad_max=float(turn.max(initial=0)), direction_diff_rad_p99=float(np.percentile(turn, 99)),
+            time_diff_s_max=float(dt.max(initial=0)), time_diff_s_p99=float(np.percentile(dt, 99)),
+        )
+        print(f"pendulum {name} against {names[0]} on {call:,} pushes: {json.dumps(result[name])}", flush=True)
+    return result
 
 
 def numpy_baseline(objects, robot, config, pushes, count: int, lazy: bool):
@@ -350,14 +385,16 @@ def check_agreement(results, jax_out) -> dict:
                 max_direction_diff_rad=max_dir, max_score_diff=max_score)
 
 
-def profile_pendulum(robot, config, pushes, count: int, repeats: int) -> dict:
+def profile_pendulum(robot, config, pushes, count: int, repeats: int, kernels=("scan",)) -> dict:
     """Time predict_fall alone on the planner's workload: 42 pendulum solves per push.
 
     Per push the planner solves 1 (tipping to the control trigger) + 1 (NA) +
     2 (lifts) + 2 (stance-foot tipping) + 2 R A (landed steps) = 42 pendulums
     of n_steps RK4 steps each (the kernel always runs every step, masked after
     touchdown). Here those are 42 copies of each push's impulse state on the
-    double-support polygon: same shapes, same step count.
+    double-support polygon: same shapes, same step count. ``kernels``: the
+    ``PlannerConfig.pendulum`` values whose kernel is also timed alone on those
+    lanes (``pallas``: ``predict_fall_end``, the landing pendulums' kernel).
     """
     n_solves = 6 + 2 * config.step_radii.shape[0] * config.step_angles.shape[0]
     speed = pushes["force"][:count] * pushes["duration"][:count] * pushes["height"][:count] / float(robot.mass * robot.com_height)
@@ -376,9 +413,15 @@ def profile_pendulum(robot, config, pushes, count: int, repeats: int) -> dict:
     def fall_only(p, v):
         return predict_fall(p, v, polygon, mask, robot.touchdown_height, dt=config.dt, n_steps=config.n_steps)
 
+    def end_only(p, v):
+        return predict_fall_end(p, v, polygon, mask, robot.touchdown_height, dt=config.dt, n_steps=config.n_steps)
+
+    programs = [("predict_fall_with_hull", fall_with_polygon), ("predict_fall_only", fall_only)]
+    if any(k == "pallas" or (k == "auto" and jax.default_backend() == "gpu") for k in kernels):
+        programs.append(("predict_fall_end_pallas", end_only))
     out = dict(pushes=count, pendulum_solves_per_push=n_solves, steps_per_solve=config.n_steps)
     args = (jax.device_put(pos), jax.device_put(vel))
-    for name, fn in (("predict_fall_with_hull", fall_with_polygon), ("predict_fall_only", fall_only)):
+    for name, fn in programs:
         f = jax.jit(jax.vmap(fn)).lower(*args).compile()
         jax.block_until_ready(f(*args))
         times = []
@@ -411,7 +454,7 @@ def print_report(report: dict) -> None:
     rows = []
     for r in report["jax"]:
         comp = r["compile"]["total_s"] if r["compile"] else None
-        rows.append(["jit(vmap(plan_push))", f"{r['batch']:,}", f"{r['call_batch']:,}", str(r["calls"]),
+        rows.append([f"jit(vmap(plan_push)), pendulum {r.get('pendulum', 'scan')}", f"{r['batch']:,}", f"{r['call_batch']:,}", str(r["calls"]),
                      f"{r['median_s']:.3f}", _fmt_rate(r["pushes_per_s_median"]), _fmt_rate(r["pushes_per_s_best"]),
                      f"{r['speedup_vs_numpy']:,.0f}x", f"{r['speedup_vs_numpy_lazy']:,.0f}x" if np_lazy else "-",
                      f"{comp:.1f}" if comp is not None else "(same shape)"])
@@ -444,21 +487,21 @@ def print_report(report: dict) -> None:
     print("by process CPU time (less sensitive to other load): " + ", ".join(
         f"batch {r['batch']:,}: {r['pushes_per_cpu_s_median']:,.0f} pushes/CPU-s = {r['speedup_vs_numpy_cpu_time']:,.0f}x"
         for r in report["jax"]) + f"; NumPy loop {np_full['pushes'] / np_full['process_cpu_s']:.2f} pushes/CPU-s")
-    agree = report["numpy"]["agreement"]
-    print(f"agreement on {agree['pushes']} pushes: mismatches {agree['mismatches']}, "
-          f"max direction diff {agree['max_direction_diff_rad']:.2e} rad, max score diff {agree['max_score_diff']:.2e}")
+    for name, agree in report["numpy"]["agreement"].items():
+        print(f"pendulum {name}: agreement on {agree['pushes']} pushes: mismatches {agree['mismatches']}, "
+              f"max direction diff {agree['max_direction_diff_rad']:.2e} rad, max score diff {agree['max_score_diff']:.2e}")
     if report.get("cached_compile"):
         runs = report["cached_compile"]["runs"]
         print("persistent cache compile (fresh processes, call batch "
               f"{report['cached_compile']['call_batch']:,}): " + ", ".join(
                   f"{r['process']} {r['total_s']:.2f} s (files {r['cache_files_before']}->{r['cache_files_after']})"
                   for r in runs))
-    t = report["traffic"]
-    print(f"traffic at batch {t['batch']:,}: {t['io_bytes_per_push']:,.0f} bytes in and out per push "
-          f"({t['input_bytes_per_push']:.0f} in, {t['output_bytes_per_push']:,.0f} out) = {t['io_bytes_per_s'] / 1e9:.3f} GB/s, "
-          f"{100 * t['bandwidth_fraction']:.3f} % of the {t['stream_bytes_per_s'] / 1e9:,.1f} GB/s the device streams "
-          f"(that bandwidth alone would allow {t['pushes_per_s_at_full_bandwidth']:,.0f} pushes/s); "
-          f"{t['lane_steps_per_s']:,.3g} pendulum steps/s")
+    for name, t in report["traffic"].items():
+        print(f"pendulum {name}, traffic at batch {t['batch']:,}: {t['io_bytes_per_push']:,.0f} bytes in and out per push "
+              f"({t['input_bytes_per_push']:.0f} in, {t['output_bytes_per_push']:,.0f} out) = {t['io_bytes_per_s'] / 1e9:.3f} GB/s, "
+              f"{100 * t['bandwidth_fraction']:.3f} % of the {t['stream_bytes_per_s'] / 1e9:,.1f} GB/s the device streams "
+              f"(that bandwidth alone would allow {t['pushes_per_s_at_full_bandwidth']:,.0f} pushes/s); "
+              f"{t['lane_steps_per_s']:,.3g} pendulum steps/s")
     if report.get("profile"):
         p = report["profile"]
         print(f"profile ({p['pushes']} pushes x {p['pendulum_solves_per_push']} pendulums x {p['steps_per_solve']} steps): "
@@ -485,6 +528,9 @@ def main(argv=None) -> int:
     parser.add_argument("--materialize", choices=("auto", "on", "off"), default="auto",
                         help="mjxfall.kernels.pendulum.MATERIALIZE: store the step's shared values (on), let XLA "
                              "recompute them (off), or the package default (auto: on on the CPU only)")
+    parser.add_argument("--pendulum", nargs="+", choices=PENDULUM_KERNELS, default=["auto"],
+                        help="PlannerConfig.pendulum, the landing pendulums' kernel: each is timed side by side "
+                             "(scan: XLA's; pallas: one on-chip kernel, interpreted off a GPU; auto: pallas on a GPU)")
     parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/planner-<platform>.json)")
     parser.add_argument("--compile-probe", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--call-batch", type=int, default=1024, help=argparse.SUPPRESS)
@@ -503,18 +549,26 @@ def main(argv=None) -> int:
     kernels: dict = {}
     jax_rows = []
     sharding = batch_sharding(args.shard)
-    for batch in sorted(args.batch):
-        row = time_batch(kernels, objects, robot, config, pushes, batch, args.max_call_batch, args.repeats, sharding)
-        jax_rows.append(row)
-        print(f"batch {batch:,}: {row['pushes_per_s_median']:,.0f} pushes/s (median of {args.repeats})", flush=True)
+    configs = {name: config.replace(pendulum=name) for name in args.pendulum}
+    for name, kernel_config in configs.items():
+        for batch in sorted(args.batch):
+            row = time_batch(kernels, objects, robot, kernel_config, pushes, batch, args.max_call_batch, args.repeats,
+                             sharding)
+            jax_rows.append(row)
+            print(f"pendulum {name}, batch {batch:,}: {row['pushes_per_s_median']:,.0f} pushes/s "
+                  f"(median of {args.repeats})", flush=True)
+    config = configs[args.pendulum[0]]
 
-    # The kernel's results on the NumPy pushes, from the smallest compiled shape.
-    call = min(kernels)
-    jax_out = jax.device_get(kernels[call](_push(pushes, 0, min(args.numpy_pushes, call), call, sharding)))
+    # Each kernel's results on the NumPy pushes, from its smallest compiled shape; the first one is checked.
+    outs = {}
+    for name in args.pendulum:
+        call = min(c for p, c in kernels if p == name)
+        outs[name] = jax.device_get(kernels[name, call](_push(pushes, 0, min(args.numpy_pushes, call), call, sharding)))
+    jax_out = outs[args.pendulum[0]]
     falls = np.asarray(jax_out.trigger.falls[: args.numpy_pushes])
     strategies = np.asarray(jax_out.plan.strategy[: args.numpy_pushes])[falls]
     results, full = numpy_baseline(objects, robot, config, pushes, args.numpy_pushes, lazy=False)
-    numpy_report = dict(full=full, agreement=check_agreement(results, jax_out))
+    numpy_report = dict(full=full, agreement={name: check_agreement(results, out) for name, out in outs.items()})
     print(f"NumPy loop: {full['pushes_per_s']:.2f} pushes/s ({1e3 * full['per_push_s']:.0f} ms per push)", flush=True)
     if not args.no_lazy:
         _, lazy = numpy_baseline(objects, robot, config, pushes, args.numpy_pushes, lazy=True)
@@ -545,12 +599,17 @@ def main(argv=None) -> int:
         jax=jax_rows,
         numpy=numpy_report,
     )
-    largest = max(jax_rows, key=lambda r: r["batch"])
-    sample = _push(pushes, 0, largest["call_batch"], largest["call_batch"], sharding)
-    report["traffic"] = traffic(kernels[largest["call_batch"]], sample, largest,
-                                report["kernel_pendulum_steps_per_push"], stream_bandwidth())
+    if len(args.pendulum) > 1:
+        report["kernel_agreement"] = kernel_agreement(kernels, args.pendulum, pushes, sharding)
+    bandwidth = stream_bandwidth()
+    report["traffic"] = {}
+    for name in args.pendulum:
+        largest = max((r for r in jax_rows if r["pendulum"] == name), key=lambda r: r["batch"])
+        sample = _push(pushes, 0, largest["call_batch"], largest["call_batch"], sharding)
+        report["traffic"][name] = traffic(kernels[name, largest["call_batch"]], sample, largest,
+                                          report["kernel_pendulum_steps_per_push"], bandwidth)
     if not args.no_profile:
-        prof = profile_pendulum(robot, config, pushes, args.profile_batch, args.repeats)
+        prof = profile_pendulum(robot, config, pushes, args.profile_batch, args.repeats, args.pendulum)
         planner_row = next((r for r in jax_rows if r["batch"] == args.profile_batch), None)
         if planner_row is None:
             planner_row = time_batch(kernels, objects, robot, config, pushes, args.profile_batch,

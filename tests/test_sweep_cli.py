@@ -192,6 +192,18 @@ def test_resolved_config_by_attribute(plan_config):
         config.grid.forces_n = (1.0,)
 
 
+def test_planner_pendulum_kernel_enters_the_config_only_when_set(workdir):
+    """``[planner] pendulum``: "auto" (the default) leaves the resolved JSON as it was; a named kernel enters it
+    and reaches the kernels' PlannerConfig."""
+    from mjxfall.sweep.config import load_sweep
+
+    default = load_sweep(_write(workdir, "kernel_auto.toml", PLAN_TOML + '\n[planner]\npendulum = "auto"\n'))
+    assert '"pendulum"' not in default.json() and default.planner_variants[0].to_config().pendulum == "auto"
+    named = load_sweep(_write(workdir, "kernel_pallas.toml", PLAN_TOML + '\n[planner]\npendulum = "pallas"\n'))
+    assert '"pendulum":"pallas"' in named.json() and named.sha256 != default.sha256
+    assert named.planner_variants[0].to_config().pendulum == "pallas"
+
+
 # --------------------------------------------------------------------------
 # Bad input: one line, exit 2, nothing written.
 
@@ -222,6 +234,7 @@ BAD = {
     "speed_and_step_length": (WALK_TOML.replace("n_steps = 4", "n_steps = 4, step_length = 0.1").replace(
         "durations_s = [0.1]", "durations_s = [0.1]\nwalk_speeds_mps = [0.1, 0.2]"),
         "controller.pre_fall_params.step_length: set either it or grid.walk_speeds_mps"),
+    "bad_pendulum_kernel": (PLAN_TOML + '\n[planner]\npendulum = "triton"\n', "planner.pendulum"),
     "bad_walk_value": (WALK_TOML.replace("n_steps = 4", "n_steps = 4, single_support_s = -0.6"),
                        "controller.pre_fall: model 'asimo_like': walk: single_support_s must be a positive number"),
 }

@@ -364,6 +364,75 @@ def _crossing_fraction(z0, vz0, z1, vz1, h, height):
     return s
 
 
+def _choose_mode(p, v, edges: list[_Edge], count, gravity, no_fall_margin, one):
+    """The mode of the nearest boundary feature to the capture point of (p, v), whether it is caught, and the feature.
+
+    Returns:
+      (``_Mode``, bool: the capture point is inside the polygon by more than
+      ``no_fall_margin``, ``_Nearest``).
+    """
+    root = jnp.sqrt(jnp.maximum(p[2], support._MIN_HEIGHT) / gravity)  # capture point xi = c + v / omega
+    near = _nearest(p[0] + v[0] * root, p[1] + v[1] * root, edges, count, one)
+    mode = _Mode(qx=near.pivot_x, qy=near.pivot_y, ax=near.axis_x, ay=near.axis_y, active=count > 0)
+    return mode, near.signed_distance < -no_fall_margin, near
+
+
+def _initial_carry(p0, v0, edges: list[_Edge], count, touchdown_height, gravity, no_fall_margin):
+    """The step loop's carry at time 0, and the initial ``_Nearest`` feature (for the initial pivot).
+
+    The carry is ``(p, v, time, done, fell, caught, locked)``: the CoM state
+    (3 scalars each), the time reached, s, three flags and the hinge ``_Mode``
+    the fall has locked onto (``active`` False until it does).
+    """
+    _, _, initial = _choose_mode(p0, v0, edges, count, gravity, no_fall_margin, 1 + 0 * p0[2])
+    landed_at_start = p0[2] <= touchdown_height
+    zero = jnp.zeros_like(p0[2])
+    no = jnp.zeros(jnp.shape(p0[2]), bool)
+    unlocked = _Mode(zero, zero, zero, zero, no)
+    return (p0, v0, zero, landed_at_start, landed_at_start, no, unlocked), initial
+
+
+def _fall_step(carry, start, h, edges: list[_Edge], count, touchdown_height, gravity, no_fall_margin):
+    """One step of ``predict_fall``'s loop: the carry of ``_initial_carry`` advanced from ``start`` by ``h`` s.
+
+    Every value is a scalar per lane (the module docstring), so the same
+    function runs under ``lax.scan`` and inside a Pallas kernel on a block
+    of lanes (``mjxfall.kernels.pendulum_pallas``).
+    """
+    p, v, time, done, fell, caught, locked = carry
+    one = 1 + 0 * p[2]  # for _materialize: traced, and shaped like the state
+    found, recovered, near = _choose_mode(p, v, edges, count, gravity, no_fall_margin, one)
+    # Once the body tips about an edge it keeps that hinge (the capture point then only moves
+    # along the edge normal); a vertex pivot hands over to the edge whose region the capture
+    # point enters. Re-choosing a hinge every step would chatter between it and its end vertex.
+    mode = _Mode(*(jnp.where(locked.active, held, new) for held, new in zip(locked, found)))
+    mode, p, v = _materialize((mode, p, v), one)
+    hinge = _Mode(found.qx, found.qy, found.ax, found.ay, ~near.is_vertex & found.active)
+    locked = _Mode(*(jnp.where(locked.active, held, new) for held, new in zip(locked, hinge)))
+    v_start = _materialize(_project_velocity(p, v, mode), one)
+    arm = _arm(p, mode)
+    arm_length = _safe_sqrt(arm[0] * arm[0] + arm[1] * arm[1] + arm[2] * arm[2])
+    new_p, new_v = _materialize(_rk4_step(p, v_start, h, mode, gravity, one), one)
+    new_p = _project_position(new_p, mode, arm_length)
+    new_v = _project_velocity(new_p, new_v, mode)
+    new_p, new_v = _materialize((new_p, new_v), one)
+
+    landed = new_p[2] <= touchdown_height
+    fraction = _crossing_fraction(p[2], v_start[2], new_p[2], new_v[2], h, touchdown_height)
+    fraction = jnp.where(landed, fraction, 1)
+    fraction = _materialize(fraction, one)
+    ends = [_hermite(a, b, c, d, h, fraction) for a, b, c, d in zip(p, v_start, new_p, new_v)]
+
+    advance = ~done & ~recovered & (h > 0)
+    p = tuple(jnp.where(advance, e[0], pi) for e, pi in zip(ends, p))
+    v = tuple(jnp.where(advance, e[1], vi) for e, vi in zip(ends, v))
+    time = jnp.where(advance, start + fraction * h, time)
+    fell = fell | (advance & landed)
+    caught = caught | (~done & recovered & (h > 0))
+    done = done | ~advance | landed
+    return (p, v, time, done, fell, caught, locked)
+
+
 def predict_fall(
     com_pos: jax.Array,
     com_vel: jax.Array,
@@ -410,56 +479,15 @@ def predict_fall(
     horizon = dt * n_steps
     end_time = jnp.asarray(horizon if max_time is None else jnp.minimum(max_time, horizon), dtype)
     edges, count = _edge_list(polygon, polygon_mask)
-    active = count > 0
-
-    def choose_mode(p, v, one):
-        root = jnp.sqrt(jnp.maximum(p[2], support._MIN_HEIGHT) / gravity)  # capture point xi = c + v / omega
-        near = _nearest(p[0] + v[0] * root, p[1] + v[1] * root, edges, count, one)
-        mode = _Mode(qx=near.pivot_x, qy=near.pivot_y, ax=near.axis_x, ay=near.axis_y, active=active)
-        return mode, near.signed_distance < -no_fall_margin, near
 
     def step(carry, schedule):
-        p, v, time, done, fell, caught, locked = carry
         start, h = schedule
-        one = 1 + 0 * p[2]  # for _materialize: traced, and shaped like the state
-        found, recovered, near = choose_mode(p, v, one)
-        # Once the body tips about an edge it keeps that hinge (the capture point then only moves
-        # along the edge normal); a vertex pivot hands over to the edge whose region the capture
-        # point enters. Re-choosing a hinge every step would chatter between it and its end vertex.
-        mode = _Mode(*(jnp.where(locked.active, held, new) for held, new in zip(locked, found)))
-        mode, p, v = _materialize((mode, p, v), one)
-        hinge = _Mode(found.qx, found.qy, found.ax, found.ay, ~near.is_vertex & found.active)
-        locked = _Mode(*(jnp.where(locked.active, held, new) for held, new in zip(locked, hinge)))
-        v_start = _materialize(_project_velocity(p, v, mode), one)
-        arm = _arm(p, mode)
-        arm_length = _safe_sqrt(arm[0] * arm[0] + arm[1] * arm[1] + arm[2] * arm[2])
-        new_p, new_v = _materialize(_rk4_step(p, v_start, h, mode, gravity, one), one)
-        new_p = _project_position(new_p, mode, arm_length)
-        new_v = _project_velocity(new_p, new_v, mode)
-        new_p, new_v = _materialize((new_p, new_v), one)
-
-        landed = new_p[2] <= touchdown_height
-        fraction = _crossing_fraction(p[2], v_start[2], new_p[2], new_v[2], h, touchdown_height)
-        fraction = jnp.where(landed, fraction, 1)
-        fraction = _materialize(fraction, one)
-        ends = [_hermite(a, b, c, d, h, fraction) for a, b, c, d in zip(p, v_start, new_p, new_v)]
-
-        advance = ~done & ~recovered & (h > 0)
-        p = tuple(jnp.where(advance, e[0], pi) for e, pi in zip(ends, p))
-        v = tuple(jnp.where(advance, e[1], vi) for e, vi in zip(ends, v))
-        time = jnp.where(advance, start + fraction * h, time)
-        fell = fell | (advance & landed)
-        caught = caught | (~done & recovered & (h > 0))
-        done = done | ~advance | landed
-        return (p, v, time, done, fell, caught, locked), (p, v)
+        carry = _fall_step(carry, start, h, edges, count, touchdown_height, gravity, no_fall_margin)
+        return carry, (carry[0], carry[1])
 
     p0 = (com_pos[0], com_pos[1], com_pos[2])
     v0 = (com_vel[0], com_vel[1], com_vel[2])
-    _, _, initial = choose_mode(p0, v0, 1 + 0 * p0[2])
-    landed_at_start = com_pos[2] <= touchdown_height
-    zero = jnp.zeros((), dtype)
-    unlocked = _Mode(zero, zero, zero, zero, jnp.asarray(False))
-    carry = (p0, v0, zero, landed_at_start, landed_at_start, jnp.asarray(False), unlocked)
+    carry, initial = _initial_carry(p0, v0, edges, count, touchdown_height, gravity, no_fall_margin)
     # Step starts from the index, not a running sum, and no sliver steps from
     # roundoff at a max_time that is a multiple of dt.
     starts = jnp.arange(n_steps).astype(dtype) * dt

@@ -22,6 +22,7 @@ from mjxfall import _struct
 from mjxfall.kernels.angles import safe_atan2, wrap_angle
 from mjxfall.kernels.geometry import SafeRegions, safe_fall_regions
 from mjxfall.kernels.pendulum import predict_fall
+from mjxfall.kernels.pendulum_pallas import predict_fall_end
 from mjxfall.kernels.robot_params import LEFT, RIGHT, RobotParams
 from mjxfall.kernels.refine import projected_descent
 from mjxfall.kernels.scoring import (bisector_surrogate, clip_to_region, nearest_region, nearest_safe_bisector,
@@ -61,6 +62,12 @@ class PlannerConfig:
       refine_shaping_steps: gradient steps that refine the desired direction
         of partial inertia shaping (``refine_desired_direction``); 0
         keeps the bisector of the nearest safe region (static).
+      pendulum: the kernel of the 41 pendulums per push that
+        ``evaluate_candidates`` solves (NA, the stance-sole tippings, then
+        the lifts and steps after their switch): ``"scan"``, the XLA scan
+        of ``predict_fall``; ``"pallas"``, the same step in one Pallas
+        kernel over all lanes (``pendulum_pallas``; interpreted, slow, off
+        a GPU); ``"auto"``: Pallas on a GPU, the scan elsewhere (static).
     """
 
     step_radii: jax.Array
@@ -79,6 +86,7 @@ class PlannerConfig:
     collinear_window: int = _struct.static_field(default=5)
     refine_steps: int = _struct.static_field(default=0)
     refine_shaping_steps: int = _struct.static_field(default=0)
+    pendulum: str = _struct.static_field(default="auto")
 
     @property
     def n_candidates(self) -> int:
@@ -103,7 +111,11 @@ PLANNER_DEFAULTS = dict(
     refine_step_size=0.06,
     refine_shaping_steps=0,
     shaping_turn_weight=0.5,
+    pendulum="auto",
 )
+
+#: ``PlannerConfig.pendulum``: which kernel solves the candidates' pendulums (``uses_pallas``).
+PENDULUM_KERNELS = ("auto", "scan", "pallas")
 
 
 def make_planner_config(**values) -> PlannerConfig:
@@ -112,6 +124,8 @@ def make_planner_config(**values) -> PlannerConfig:
     if unknown:
         raise TypeError(f"unknown planner settings: {sorted(unknown)}")
     v = {**PLANNER_DEFAULTS, **values}
+    if v["pendulum"] not in PENDULUM_KERNELS:
+        raise ValueError(f"pendulum must be one of {PENDULUM_KERNELS}, not {v['pendulum']!r}")
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     return PlannerConfig(
         step_radii=f32(v["step_radii"]),
@@ -130,6 +144,7 @@ def make_planner_config(**values) -> PlannerConfig:
         collinear_window=int(v["collinear_window"]),
         refine_steps=int(v["refine_steps"]),
         refine_shaping_steps=int(v["refine_shaping_steps"]),
+        pendulum=str(v["pendulum"]),
     )
 
 
@@ -293,7 +308,19 @@ class StepLanding(NamedTuple):
     land_mask: jax.Array
 
 
-def step_landing(state: RobotState, swing, target, tip, robot: RobotParams, config: PlannerConfig) -> StepLanding:
+def step_duration(state: RobotState, swing, target, robot: RobotParams):
+    """How long a step of the ``swing`` foot to ``target`` takes, lift-off to landing, s (``step_time``)."""
+    side = jnp.where(swing == LEFT, 1.0, -1.0).astype(state.com_pos.dtype)
+    # d(p_R - p_L): the right foot moving adds, the left foot moving subtracts.
+    displacement = side * -(target - state.sole_centers[swing])
+    return step_time(
+        displacement, swing_leg_jacobian(robot.foot_jacobian, swing), robot.leg_velocity_limits,
+        robot.lift_time, robot.landing_time,
+    )
+
+
+def step_landing(state: RobotState, swing, target, tip, robot: RobotParams, config: PlannerConfig,
+                 landed=None) -> StepLanding:
     """A step of the ``swing`` foot to ``target``, up to its landing (phase 1 of a step candidate).
 
     Args:
@@ -302,20 +329,20 @@ def step_landing(state: RobotState, swing, target, tip, robot: RobotParams, conf
       tip: (path_pos, path_vel, falls, time) of the pendulum tipping about
         the stance sole alone from the control trigger.
       robot, config: parameters.
+      landed: optional (pos, vel), the tipping's state at the landing
+        (``step_duration``) when it is known already (the Pallas kernel's
+        query); then the path of ``tip`` is not read and may be None.
     """
     centers, yaws, contact = state.sole_centers, state.sole_yaws, state.in_contact
     tip_path_pos, tip_path_vel, tip_falls, tip_time = tip
     stance = 1 - swing
-    side = jnp.where(swing == LEFT, 1.0, -1.0).astype(state.com_pos.dtype)
-    # d(p_R - p_L): the right foot moving adds, the left foot moving subtracts.
-    displacement = side * -(target - centers[swing])
-    duration = step_time(
-        displacement, swing_leg_jacobian(robot.foot_jacobian, swing), robot.leg_velocity_limits,
-        robot.lift_time, robot.landing_time,
-    )
+    duration = step_duration(state, swing, target, robot)
     complete = ~(tip_falls & (tip_time <= duration)) & (duration < config.dt * config.n_steps)
     allowed = allowable_step(target, centers[stance], yaws[stance], swing, robot.leg_spread, robot.min_foot_gap)
-    land_pos, land_vel = state_at(tip_path_pos, tip_path_vel, duration, config.dt)
+    if landed is None:
+        land_pos, land_vel = state_at(tip_path_pos, tip_path_vel, duration, config.dt)
+    else:
+        land_pos, land_vel = landed
     land_poly, land_mask = robot_polygon(centers.at[swing].set(target), yaws, jnp.ones(2, bool), robot)
     valid = contact[stance] & allowed & complete
     return StepLanding(target, duration, complete, valid, land_pos, land_vel, land_poly, land_mask)
@@ -340,6 +367,29 @@ def step_prediction(state: RobotState, swing, target, tip, robot: RobotParams, c
     return dict(direction=_direction(state.com_pos, after.final_pos), time=land.duration + after.time,
                 falls=after.falls, caught=after.recovered, switch_time=land.duration, complete=land.complete,
                 valid=land.valid)
+
+
+def uses_pallas(config: PlannerConfig) -> bool:
+    """Whether the planner's pendulums after the control trigger run in the Pallas kernel
+    (``config.pendulum``; "auto": on a GPU), read when the planner is traced."""
+    return config.pendulum == "pallas" or (config.pendulum == "auto" and jax.default_backend() == "gpu")
+
+
+def landing_pendulum(pos, vel, polygon, mask, robot: RobotParams, config: PlannerConfig):
+    """The fall after a lift or a step's landing, by the kernel ``config.pendulum`` names.
+
+    Only the outcome is needed (no path), so on a GPU it runs in the Pallas
+    kernel, where the whole integration stays on chip; both kernels run the
+    same step (``pendulum._fall_step``).
+
+    Returns:
+      A ``FallPrediction`` (scan) or ``pendulum_pallas.FallEnd`` (Pallas):
+      both have ``final_pos``, ``time``, ``falls`` and ``recovered``.
+    """
+    kwargs = dict(dt=config.dt, n_steps=config.n_steps)
+    if uses_pallas(config):
+        return predict_fall_end(pos, vel, polygon, mask, robot.touchdown_height, **kwargs)
+    return predict_fall(pos, vel, polygon, mask, robot.touchdown_height, **kwargs)
 
 
 def candidate_scores(direction, caught, valid, regions: SafeRegions, w1):
@@ -384,28 +434,50 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
     def fall(pos, vel, poly, mask):
         return predict_fall(pos, vel, poly, mask, robot.touchdown_height, dt=config.dt, n_steps=config.n_steps)
 
-    # Phase 1, from the control trigger: [NA, stance sole for a left step, for a right step].
+    def landing_fall(pos, vel, poly, mask):
+        return landing_pendulum(pos, vel, poly, mask, robot, config)
+
+    # The step grid of each swing foot [LEFT, RIGHT] and each step's duration (lift-off to landing).
+    def grid(swing):
+        side = jnp.where(swing == LEFT, 1.0, -1.0).astype(dtype)
+        stance = 1 - swing
+        return step_targets(centers[stance], yaws[stance], config.step_radii, side * config.step_angles)
+
+    grid_targets = jax.vmap(grid)(swings)
+    grid_durations = jax.vmap(lambda swing, ts: jax.vmap(lambda t: step_duration(state, swing, t, robot))(ts))(
+        swings, grid_targets)
+
+    # Phase 1, from the control trigger: [NA, stance sole for a left step, for a right step]. Lifts start on
+    # the NA path, which tips on the same polygon until the lifted foot unloads; a step lands on the tipping
+    # about its stance sole at its duration.
     first_contact = jnp.stack([contact, feet == RIGHT, feet == LEFT])
     first_poly, first_mask = jax.vmap(lambda touching: polygon(centers, touching))(first_contact)
-    first = jax.vmap(fall, in_axes=(None, None, 0, 0))(c0, v0, first_poly, first_mask)
+    if uses_pallas(config):
+        unload = jnp.full(grid_durations.shape[1:], robot.lift_unload_time, dtype)
+        queries = jnp.concatenate([unload[None], grid_durations.astype(dtype)])
+        first = jax.vmap(lambda poly, mask, q: predict_fall_end(
+            c0, v0, poly, mask, robot.touchdown_height, q, dt=config.dt, n_steps=config.n_steps))(
+            first_poly, first_mask, queries)
+        lift_pos, lift_vel = first.query_pos[0, 0], first.query_vel[0, 0]
+        landed = (first.query_pos[1:], first.query_vel[1:])
+    else:
+        first = jax.vmap(fall, in_axes=(None, None, 0, 0))(c0, v0, first_poly, first_mask)
+        lift_pos, lift_vel = state_at(first.path_pos[0], first.path_vel[0], robot.lift_unload_time, config.dt)
+        landed = jax.vmap(lambda pp, pv, ds: jax.vmap(lambda d: state_at(pp, pv, d, config.dt))(ds))(
+            first.path_pos[1:], first.path_vel[1:], grid_durations)
     na = jax.tree.map(lambda x: x[0], first)
     tipping = jax.tree.map(lambda x: x[1:], first)  # (2,) swing foot [LEFT, RIGHT]
-
-    # Lifts start on the NA path, which tips on the same polygon until the lifted foot unloads.
-    lift_pos, lift_vel = state_at(na.path_pos, na.path_vel, robot.lift_unload_time, config.dt)
     lift_complete = ~(na.falls & (na.time <= robot.lift_time))
     lift_poly, lift_mask = jax.vmap(lambda lifted: polygon(centers, contact & (feet != lifted)))(swings)
 
     # Steps: while the swing foot travels, the robot tips about the stance
     # sole alone; at landing the polygon becomes the hull of both soles.
-    def steps(swing, tip_path_pos, tip_path_vel, tip_falls, tip_time):
-        stance = 1 - swing
-        side = jnp.where(swing == LEFT, 1.0, -1.0).astype(dtype)
-        targets = step_targets(centers[stance], yaws[stance], config.step_radii, side * config.step_angles)
-        tip = (tip_path_pos, tip_path_vel, tip_falls, tip_time)
-        return jax.vmap(lambda target: step_landing(state, swing, target, tip, robot, config))(targets)
+    def steps(swing, targets, tip_falls, tip_time, land_pos, land_vel):
+        tip = (None, None, tip_falls, tip_time)
+        return jax.vmap(lambda target, pos, vel: step_landing(state, swing, target, tip, robot, config, (pos, vel)))(
+            targets, land_pos, land_vel)
 
-    step_results = jax.vmap(steps)(swings, tipping.path_pos, tipping.path_vel, tipping.falls, tipping.time)
+    step_results = jax.vmap(steps)(swings, grid_targets, tipping.falls, tipping.time, *landed)
     targets, durations, step_complete, step_valid = (step_results.target, step_results.duration,
                                                      step_results.complete, step_results.valid)
     land_pos, land_vel, land_poly, land_mask = (step_results.land_pos, step_results.land_vel,
@@ -414,7 +486,7 @@ def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerCo
 
     # Phase 2: [LL, LR, steps of the left foot, steps of the right foot].
     flat = lambda x: x.reshape((n_step,) + x.shape[2:])  # noqa: E731
-    second = jax.vmap(fall)(
+    second = jax.vmap(landing_fall)(
         jnp.concatenate([jnp.stack([lift_pos, lift_pos]), flat(land_pos)]),
         jnp.concatenate([jnp.stack([lift_vel, lift_vel]), flat(land_vel)]),
         jnp.concatenate([lift_poly, flat(land_poly)]),

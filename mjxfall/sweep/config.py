@@ -239,6 +239,16 @@ class PlannerSettings(_Strict):
     refine_step_size: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False)] = _default("refine_step_size")
     refine_shaping_steps: Annotated[int, Field(ge=0, le=64)] = _default("refine_shaping_steps")
     shaping_turn_weight: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = _default("shaping_turn_weight")
+    pendulum: Literal["auto", "scan", "pallas"] = _default("pendulum")
+
+    @model_serializer(mode="wrap")
+    def _without_default_kernel(self, handler):
+        # Which kernel solves the landing pendulums changes no plan beyond roundoff: left out of the
+        # resolved JSON while "auto", so sweeps that do not set it keep their identity.
+        data = handler(self)
+        if self.pendulum == "auto":
+            data.pop("pendulum", None)
+        return data
 
     @model_validator(mode="after")
     def _time_grid(self):
