@@ -70,6 +70,7 @@ from benchmarks import numpy_planner  # noqa: E402
 from benchmarks._machine import count_files, machine_info  # noqa: E402
 from mjxfall.kernels import pendulum as pendulum_kernel  # noqa: E402
 from mjxfall.kernels.pendulum import predict_fall  # noqa: E402
+from mjxfall.kernels import pendulum_pallas  # noqa: E402
 from mjxfall.kernels.pendulum_pallas import predict_fall_end  # noqa: E402
 from mjxfall.kernels.planner import PENDULUM_KERNELS, PLANNER_DEFAULTS, make_planner_config  # noqa: E402
 from mjxfall.kernels.push import Push, plan_push  # noqa: E402
@@ -416,13 +417,22 @@ def profile_pendulum(robot, config, pushes, count: int, repeats: int, kernels=("
     def end_only(p, v):
         return predict_fall_end(p, v, polygon, mask, robot.touchdown_height, dt=config.dt, n_steps=config.n_steps)
 
-    programs = [("predict_fall_with_hull", fall_with_polygon), ("predict_fall_only", fall_only)]
+    programs = [("predict_fall_with_hull", fall_with_polygon, None), ("predict_fall_only", fall_only, None)]
     if any(k == "pallas" or (k == "auto" and jax.default_backend() == "gpu") for k in kernels):
-        programs.append(("predict_fall_end_pallas", end_only))
+        # The Pallas kernel at its default shape and a few others: lanes per program, warps per program.
+        default = (pendulum_pallas.BLOCK, pendulum_pallas.NUM_WARPS)
+        for shape in dict.fromkeys([default, (64, 2), (128, 2), (256, 4), (256, 8), (512, 8)]):
+            programs.append((f"predict_fall_end_pallas_block{shape[0]}_warps{shape[1]}", end_only, shape))
     out = dict(pushes=count, pendulum_solves_per_push=n_solves, steps_per_solve=config.n_steps)
     args = (jax.device_put(pos), jax.device_put(vel))
-    for name, fn in programs:
-        f = jax.jit(jax.vmap(fn)).lower(*args).compile()
+    for name, fn, shape in programs:
+        saved = (pendulum_pallas.BLOCK, pendulum_pallas.NUM_WARPS)
+        if shape is not None:
+            pendulum_pallas.BLOCK, pendulum_pallas.NUM_WARPS = shape
+        try:
+            f = jax.jit(jax.vmap(fn)).lower(*args).compile()
+        finally:
+            pendulum_pallas.BLOCK, pendulum_pallas.NUM_WARPS = saved
         jax.block_until_ready(f(*args))
         times = []
         for _ in range(repeats):

@@ -37,8 +37,10 @@ from mjxfall import _struct
 from mjxfall.kernels import pendulum
 from mjxfall.kernels.pendulum import _Edge
 
-#: Lanes per Pallas program (a power of two, as Triton's blocks must be).
+#: Lanes per Pallas program (a power of two, as Triton's blocks must be) and warps of 32 threads per
+#: program: one lane per thread. Read when a caller is traced.
 BLOCK = 128
+NUM_WARPS = 4
 
 _EDGE_FIELDS = _Edge._fields  # sx, sy, ex, ey, ux, uy, length, proper, valid
 _OUT_FIELDS = ("px", "py", "pz", "vx", "vy", "vz", "time", "falls", "recovered", "pivot_x", "pivot_y", "is_vertex")
@@ -124,11 +126,11 @@ def _kernel(n_edges: int, n_queries: int, dt: float, n_steps: int, gravity: floa
 
 
 def _solve_lanes(com_pos, com_vel, polygon, polygon_mask, touchdown_height, query_times, *, dt, n_steps, gravity,
-                 no_fall_margin, interpret):
+                 no_fall_margin, interpret, block, num_warps):
     """The kernel over N lanes: (N, 3), (N, 3), (N, M, 2), (N, M), (N,), (N, K) -> FallEnd with leading axis N."""
     dtype = jnp.result_type(com_pos, com_vel, polygon, float)
     n = com_pos.shape[0]
-    padded = -(-max(n, 1) // BLOCK) * BLOCK
+    padded = -(-max(n, 1) // block) * block
     edges, count = jax.vmap(pendulum._edge_list)(jnp.asarray(polygon, dtype), polygon_mask)
     rows = [com_pos[:, 0], com_pos[:, 1], com_pos[:, 2], com_vel[:, 0], com_vel[:, 1], com_vel[:, 2],
             touchdown_height, count]
@@ -139,14 +141,14 @@ def _solve_lanes(com_pos, com_vel, polygon, polygon_mask, touchdown_height, quer
     # Padding lanes copy lane 0 (a real state), so no lane divides by a zero that data could not give.
     rows = [jnp.asarray(row, dtype) for row in rows]
     rows = [jnp.concatenate([row, jnp.broadcast_to(row[:1], (padded - n,))]) if padded > n else row for row in rows]
-    spec = pl.BlockSpec((BLOCK,), lambda i: (i,))
+    spec = pl.BlockSpec((block,), lambda i: (i,))
     outs = pl.pallas_call(
         _kernel(len(edges), n_queries, dt, n_steps, gravity, no_fall_margin),
         out_shape=[jax.ShapeDtypeStruct((padded,), dtype) for _ in range(len(_OUT_FIELDS) + 6 * n_queries)],
-        grid=(padded // BLOCK,),
+        grid=(padded // block,),
         in_specs=[spec] * len(rows),
         out_specs=[spec] * (len(_OUT_FIELDS) + 6 * n_queries),
-        compiler_params=pl_triton.CompilerParams(num_warps=4),
+        compiler_params=pl_triton.CompilerParams(num_warps=num_warps),
         interpret=interpret,
         name="predict_fall_end",
     )(*rows)
@@ -171,13 +173,15 @@ def _solve_lanes(com_pos, com_vel, polygon, polygon_mask, touchdown_height, quer
 
 
 @functools.lru_cache(maxsize=None)
-def _lanes_function(dt: float, n_steps: int, gravity: float, no_fall_margin: float, interpret: bool):
+def _lanes_function(dt: float, n_steps: int, gravity: float, no_fall_margin: float, interpret: bool, block: int,
+                    num_warps: int):
     """``_solve_lanes`` with its settings bound, under a batching rule that folds vmapped axes into the lanes."""
 
     @jax.custom_batching.custom_vmap
     def lanes(com_pos, com_vel, polygon, polygon_mask, touchdown_height, query_times):
         return _solve_lanes(com_pos, com_vel, polygon, polygon_mask, touchdown_height, query_times, dt=dt,
-                            n_steps=n_steps, gravity=gravity, no_fall_margin=no_fall_margin, interpret=interpret)
+                            n_steps=n_steps, gravity=gravity, no_fall_margin=no_fall_margin, interpret=interpret,
+                            block=block, num_warps=num_warps)
 
     @lanes.def_vmap
     def _fold(axis_size, in_batched, *args):
@@ -220,7 +224,8 @@ def predict_fall_end(
     """
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
-    lanes = _lanes_function(float(dt), int(n_steps), float(gravity), float(no_fall_margin), bool(interpret))
+    lanes = _lanes_function(float(dt), int(n_steps), float(gravity), float(no_fall_margin), bool(interpret),
+                            int(BLOCK), int(NUM_WARPS))
     dtype = jnp.result_type(com_pos, com_vel, polygon, float)
     args = (jnp.asarray(com_pos, dtype), jnp.asarray(com_vel, dtype), jnp.asarray(polygon, dtype),
             jnp.asarray(polygon_mask, bool), jnp.asarray(touchdown_height, dtype),
