@@ -67,7 +67,8 @@ class PlannerConfig:
         the lifts and steps after their switch): ``"scan"``, the XLA scan
         of ``predict_fall``; ``"pallas"``, the same step in one Pallas
         kernel over all lanes (``pendulum_pallas``; interpreted, slow, off
-        a GPU); ``"auto"``: Pallas on a GPU, the scan elsewhere (static).
+        a GPU); ``"auto"``: Pallas on a process with one GPU, the scan
+        elsewhere (``uses_pallas``; static).
     """
 
     step_radii: jax.Array
@@ -370,9 +371,12 @@ def step_prediction(state: RobotState, swing, target, tip, robot: RobotParams, c
 
 
 def uses_pallas(config: PlannerConfig) -> bool:
-    """Whether the planner's pendulums after the control trigger run in the Pallas kernel
-    (``config.pendulum``; "auto": on a GPU), read when the planner is traced."""
-    return config.pendulum == "pallas" or (config.pendulum == "auto" and jax.default_backend() == "gpu")
+    """Whether the planner's pendulums after the control trigger run in the Pallas kernel, read when the
+    planner is traced: ``config.pendulum`` "pallas", or "auto" on a process with one GPU. (XLA cannot split a
+    Pallas call over devices: a batch sharded over several would be gathered and solved whole on each.)"""
+    if config.pendulum == "auto":
+        return jax.default_backend() == "gpu" and jax.local_device_count() == 1
+    return config.pendulum == "pallas"
 
 
 def landing_pendulum(pos, vel, polygon, mask, robot: RobotParams, config: PlannerConfig):
