@@ -377,6 +377,13 @@ def _choose_mode(p, v, edges: list[_Edge], count, gravity, no_fall_margin, one):
     return mode, near.signed_distance < -no_fall_margin, near
 
 
+def _step_size(start, end_time, dt: float):
+    """The size of the step that starts at ``start`` (s) on a grid of dt up to ``end_time``: 0 past it, and 0
+    for a sliver (under ``_MIN_STEP_FRACTION`` of dt) that is roundoff."""
+    size = jnp.clip(end_time - start, 0, dt)
+    return jnp.where(size > _MIN_STEP_FRACTION * dt, size, 0)
+
+
 def _initial_carry(p0, v0, edges: list[_Edge], count, touchdown_height, gravity, no_fall_margin):
     """The step loop's carry at time 0, and the initial ``_Nearest`` feature (for the initial pivot).
 
@@ -491,8 +498,7 @@ def predict_fall(
     # Step starts from the index, not a running sum, and no sliver steps from
     # roundoff at a max_time that is a multiple of dt.
     starts = jnp.arange(n_steps).astype(dtype) * dt
-    sizes = jnp.clip(end_time - starts, 0, dt)
-    sizes = jnp.where(sizes > _MIN_STEP_FRACTION * dt, sizes, 0)
+    sizes = _step_size(starts, end_time, dt)
     (p, v, time, _, falls, recovered, _), (path_p, path_v) = jax.lax.scan(step, carry, (starts, sizes))
     final_pos = jnp.stack(p)
     return FallPrediction(

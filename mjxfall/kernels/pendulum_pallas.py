@@ -104,8 +104,7 @@ def _kernel(n_edges: int, n_queries: int, dt: float, n_steps: int, gravity: floa
             # The schedule of predict_fall without max_time: start i dt, size dt up to the horizon.
             step = i.astype(touchdown.dtype)
             start = step * dt
-            h = jnp.clip(horizon - start, 0, dt)
-            h = jnp.where(h > pendulum._MIN_STEP_FRACTION * dt, h, 0)
+            h = pendulum._step_size(start, horizon, dt)
             before = (*carry[0], *carry[1])
             carry = pendulum._fall_step(carry, start, h, edges, count, touchdown, gravity, no_fall_margin)
             after = (*carry[0], *carry[1])
