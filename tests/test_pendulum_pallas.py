@@ -67,6 +67,51 @@ def test_pallas_kernel_matches_the_scan(scan_and_pallas):
     np.testing.assert_allclose(pallas.initial_pivot, scan.initial_pivot, atol=1e-6)
 
 
+def _queries(scan, times):
+    """``planner.state_at`` of the scan's path at each lane's query times: (lanes, K, 3) twice."""
+    read = jax.vmap(lambda pp, pv, ts: jax.vmap(lambda t: planner.state_at(pp, pv, t, SETTINGS["dt"]))(ts))
+    return jax.device_get(read(scan.path_pos, scan.path_vel, times))
+
+
+def test_queries_read_the_path_as_state_at_does(lanes, scan_and_pallas):
+    """The kernel's states at query times (in place of the path) are ``state_at`` of the scan's path: between
+    samples, at time 0, past the horizon."""
+    scan, _ = scan_and_pallas
+    rng = np.random.default_rng(1)
+    times = jnp.asarray(np.concatenate([np.zeros((LANES, 1)), rng.uniform(0, 1.6, (LANES, 3))], -1), jnp.float32)
+    out = jax.jit(jax.vmap(lambda p, v, poly, m, t: predict_fall_end(p, v, poly, m, TOUCHDOWN, t, **SETTINGS)))(
+        *lanes, times)
+    pos, vel = _queries(scan, times)
+    assert out.query_pos.shape == (LANES, 4, 3)
+    np.testing.assert_allclose(out.query_pos, pos, atol=1e-5)
+    np.testing.assert_allclose(out.query_vel, vel, atol=1e-4)
+
+
+def test_a_block_that_lands_early_stops_and_still_answers_late_queries():
+    """A block whose lanes have all landed stops stepping: its outcome and its queries after that are the full
+    loop's (the path repeats the final state)."""
+    rng = np.random.default_rng(2)
+    n = BLOCK
+    heading = rng.uniform(-np.pi, np.pi, n)
+    pos = jnp.asarray(np.stack([0.2 * np.cos(heading), 0.2 * np.sin(heading), np.full(n, 0.6)], -1), jnp.float32)
+    vel = jnp.asarray(np.stack([1.5 * np.cos(heading), 1.5 * np.sin(heading), np.zeros(n)], -1), jnp.float32)
+    polygon, mask = support_polygon(ROBOT.foot_positions, ROBOT.foot_yaws, ROBOT.sole_half_extents, jnp.ones(2, bool))
+    polygon, mask = jnp.broadcast_to(polygon, (n,) + polygon.shape), jnp.broadcast_to(mask, (n,) + mask.shape)
+    times = jnp.tile(jnp.asarray([0.1, 1.2, 1.49], jnp.float32), (n, 1))
+    scan = jax.device_get(jax.jit(jax.vmap(
+        lambda p, v, poly, m: predict_fall(p, v, poly, m, TOUCHDOWN, **SETTINGS)))(pos, vel, polygon, mask))
+    assert scan.falls.all() and scan.time.max() < 1.0  # the whole block lands well before the horizon
+    out = jax.device_get(jax.jit(jax.vmap(lambda p, v, poly, m, t: predict_fall_end(
+        p, v, poly, m, TOUCHDOWN, t, **SETTINGS)))(pos, vel, polygon, mask, times))
+    np.testing.assert_array_equal(out.falls, scan.falls)
+    np.testing.assert_allclose(out.time, scan.time, atol=1e-5)
+    np.testing.assert_allclose(out.final_pos, scan.final_pos, atol=1e-5)
+    pos_q, vel_q = _queries(scan, times)
+    np.testing.assert_allclose(out.query_pos, pos_q, atol=1e-5)
+    np.testing.assert_allclose(out.query_vel, vel_q, atol=1e-4)
+    np.testing.assert_allclose(out.query_pos[:, 1:], np.repeat(scan.final_pos[:, None], 2, 1), atol=1e-5)
+
+
 def test_nested_vmaps_fold_into_one_call(lanes, scan_and_pallas):
     """vmap(vmap(.)) over (8, 25) lanes, a scalar touchdown broadcast, and one unbatched lane: the flat results."""
     _, flat = scan_and_pallas

@@ -1,12 +1,12 @@
 """``predict_fall`` for many lanes in one Pallas kernel: the whole integration on chip.
 
-Under XLA the pendulum's ``lax.scan`` body is a few dozen fused kernels per
-step, and each of them reads and writes the lanes' state through device
-memory: on a GPU the planner moves hundreds of bytes per lane-step and its
-rate is set by that traffic, not by its arithmetic (benchmarks/README.md,
-planner section). Here each program of a Pallas (Triton) kernel takes a
-block of lanes and runs all ``n_steps`` steps in registers, so device memory
-sees each lane's inputs once and its outcome once.
+Under XLA the pendulum's ``lax.scan`` body is several fused kernels per
+step, each of which reads and writes the lanes' state through device memory,
+and under ``vmap`` every lane runs every step. Here each program of a Pallas (Triton) kernel takes a
+block of lanes and runs its steps in registers, so device memory sees each
+lane's inputs once and its outcome once; and a block stops as soon as all its
+lanes have landed or been caught, where the scan under ``vmap`` runs every
+step for every lane.
 
 The step is ``pendulum._fall_step``, the function ``predict_fall``'s scan
 runs, so both give the same outcome up to roundoff (tests/test_pendulum_pallas.py).
@@ -96,11 +96,16 @@ def _kernel(n_edges: int, n_queries: int, dt: float, n_steps: int, gravity: floa
             edges.append(_Edge(**values))
         queries = [_query_rows(t, dt, n_steps) for t in rows[8 + 9 * n_edges:]]
         carry, initial = pendulum._initial_carry(p0, v0, edges, count, touchdown, gravity, no_fall_margin)
-        # Every query is written at its step i0 (0 <= i0 < n_steps); the initial state is a placeholder.
+        # A query is written at its step i0 (0 <= i0 < n_steps), or after the loop if the block finished
+        # before it; the initial state is a placeholder.
         states = tuple((*p0, *v0) for _ in queries)
 
-        def body(i, loop_carry):
-            carry, states = loop_carry
+        def unfinished(loop_carry):
+            i, (_, _, _, done, _, _, _), _ = loop_carry
+            return (i < n_steps) & (jnp.max(jnp.where(done, 0.0, 1.0)) > 0)
+
+        def body(loop_carry):
+            i, carry, states = loop_carry
             # The schedule of predict_fall without max_time: start i dt, size dt up to the horizon.
             step = i.astype(touchdown.dtype)
             start = step * dt
@@ -113,9 +118,16 @@ def _kernel(n_edges: int, n_queries: int, dt: float, n_steps: int, gravity: floa
                 tuple(jnp.where(step == i0, (1 - frac) * b + frac * a, s) for s, b, a in zip(state, before, after))
                 for state, (i0, frac) in zip(states, queries)
             )
-            return carry, states
+            return i + 1, carry, states
 
-        (p, v, time, _, falls, recovered, _), states = jax.lax.fori_loop(0, n_steps, body, (carry, states))
+        # The block stops once all its lanes are done (landed, caught or past the horizon): a done lane's
+        # later steps change nothing, so the outcome is the full loop's.
+        end, (p, v, time, _, falls, recovered, _), states = jax.lax.while_loop(
+            unfinished, body, (jnp.int32(0), carry, states))
+        # The path's samples after the last step run repeat the final state.
+        final = (*p, *v)
+        states = tuple(tuple(jnp.where(i0 >= end.astype(i0.dtype), f, x) for x, f in zip(state, final))
+                       for state, (i0, _) in zip(states, queries))
         values = (*p, *v, time, falls, recovered, initial.px, initial.py, initial.is_vertex)
         values = values + tuple(x for state in states for x in state)
         for ref, value in zip(outs, values):
