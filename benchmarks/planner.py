@@ -541,11 +541,20 @@ def main(argv=None) -> int:
     parser.add_argument("--pendulum", nargs="+", choices=PENDULUM_KERNELS, default=["auto"],
                         help="PlannerConfig.pendulum, the landing pendulums' kernel: each is timed side by side "
                              "(scan: XLA's; pallas: one on-chip kernel, interpreted off a GPU; auto: pallas on a GPU)")
+    parser.add_argument("--pallas-shape", default=None, metavar="LANESxWARPS",
+                        help="lanes and warps per program of the Pallas kernel for this run (default: "
+                             "mjxfall.kernels.pendulum_pallas.BLOCK x NUM_WARPS, 128x4)")
     parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/planner-<platform>.json)")
     parser.add_argument("--compile-probe", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--call-batch", type=int, default=1024, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     pendulum_kernel.MATERIALIZE = {"auto": None, "on": True, "off": False}[args.materialize]
+    if args.pallas_shape:
+        try:
+            lanes, warps = (int(x) for x in args.pallas_shape.lower().split("x"))
+        except ValueError:
+            parser.error(f"--pallas-shape: expected LANESxWARPS such as 64x2, got {args.pallas_shape!r}")
+        pendulum_pallas.BLOCK, pendulum_pallas.NUM_WARPS = lanes, warps
     if args.compile_probe:
         _compile_probe(args)
         return 0
@@ -601,6 +610,7 @@ def main(argv=None) -> int:
         config=dict(n_candidates=config.n_candidates, dt=config.dt, n_steps=config.n_steps,
                     scene=str(args.scene), objects=objects.tolist(), seed=args.seed,
                     materialize=pendulum_kernel._materialize_enabled(),
+                    pallas_shape=f"{pendulum_pallas.BLOCK}x{pendulum_pallas.NUM_WARPS}",
                     pushes="direction U(-pi, pi), force U(100, 900) N, duration {50, 100, 200} ms, height 0.65 m"),
         kernel_pendulum_steps_per_push=(6 + 2 * config.step_radii.shape[0] * config.step_angles.shape[0]) * config.n_steps,
         timing=dict(headline="median of --repeats passes after one warm-up pass; best also given",
