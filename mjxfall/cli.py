@@ -337,6 +337,12 @@ def _print_sweep_summary(config, out: pathlib.Path, stats) -> None:
         f"shards: {stats.ran_shards} run, {stats.skipped_shards} already done (of {stats.total_shards}); "
         f"compile about {stats.compile_s:.1f} s; throughput {rate}; wall {stats.wall_s:.1f} s"
     )
+    from mjxfall.sim import executables
+
+    if executables.folder() is not None:
+        kept = executables.STATS
+        console.print(f"MJX passes: {kept['loaded']} executables loaded from {executables.folder()}, "
+                      f"{kept['compiled']} compiled and kept there, {kept['not kept']} compiled and not kept")
     console.print(f"dataset: {out}/ ({len(store.shard_files(out))} Parquet files, manifest {out / store.MANIFEST})")
 
 

@@ -81,7 +81,10 @@ def _release_compiled_programs():
     programs through the persistent cache, not through memory.
     """
     yield
+    from mjxfall.sim import executables
+
     jax.clear_caches()
+    executables.release_all()  # the executables a sweep run in this process loaded (mjxfall.sim.executables)
     gc.collect()
 
 

@@ -13,6 +13,7 @@ import pathlib
 import re
 import shutil
 import subprocess
+import sys
 
 import numpy as np
 import pandas as pd
@@ -264,3 +265,16 @@ def test_controller_variants_axis(workdir, validate_dataset):
     assert none["controller_status"].tolist() == none["baseline_status"].tolist()
     table = tables.group_table(frame, "controller_variant")
     assert table["controller_variant"].tolist() == ["none", "placement"] and (table["pushes"] == 4).all()
+
+
+def test_a_second_process_loads_the_sweeps_executables_and_writes_the_same_rows(workdir, validate_dataset):
+    """``mjxfall sweep`` keeps its MJX passes' executables (mjxfall.sim.executables) beside the compilation cache:
+    a new process runs pass 1, the planner and pass 2 without tracing them, and its rows equal the first run's
+    bit for bit."""
+    out = workdir / "validate_again"
+    done = subprocess.run([sys.executable, "-m", "mjxfall.cli", "sweep", str(workdir / "validate.toml"),
+                           "--out", str(out), "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert re.search(r"MJX passes: 3 executables loaded from .*, 0 compiled", " ".join(done.stdout.split())), \
+        done.stdout
+    pd.testing.assert_frame_equal(store.read_dataset(out), store.read_dataset(validate_dataset))

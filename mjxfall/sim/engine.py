@@ -58,6 +58,10 @@ class WarpEngine:
         rest per world).
     """
 
+    #: Warp registers its kernels with the process that built them: a program that takes this engine cannot be
+    #: loaded by another process (``mjxfall.sim.executables``).
+    store_executables = False
+
     model: mjx.Model
     template: mjx.Data
 

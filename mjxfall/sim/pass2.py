@@ -31,7 +31,7 @@ from mjxfall.kernels.push import Push, push_start
 from mjxfall.kernels.robot_params import RobotParams
 from mjxfall.sim import controller as ctl
 from mjxfall.sim import execution as ex
-from mjxfall.sim import engine, mjx_state, outcomes, program_memory, rollout, segments
+from mjxfall.sim import engine, executables, mjx_state, outcomes, program_memory, rollout, segments
 from mjxfall.sim import shaping as sh
 from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
 from mjxfall.sim.rollout import Pass1Result, RolloutConfig
@@ -194,7 +194,7 @@ def _pass2_run(m, pushes, objects, latched, eplans, desired, com_at_control, sta
     return final, outcome, path, steps_run
 
 
-_pass2_jit = jax.jit(_pass2_run, static_argnames=("robot", "tables"))
+_pass2_jit = executables.Program(_pass2_run, static_argnames=("robot", "tables"))
 
 
 def _strong(tree):

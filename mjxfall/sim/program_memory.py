@@ -11,8 +11,8 @@ planning for many robots) dies of it.
 
 :func:`release_if_crowded` counts the process's mappings and, past
 ``share`` of the limit, drops JAX's in-memory compiled programs
-(``jax.clear_caches()`` and a garbage collection; the 80 programs above then
-hold none): later calls trace again and load their programs from the
+(``jax.clear_caches()``, the executables of ``mjxfall.sim.executables``
+and a garbage collection; the 80 programs above then hold none): later calls trace again and load their programs from the
 persistent compilation cache, or compile them. The MJX passes
 (``rollout.pass1``, ``pass2.pass2``) and every sweep shard call it before
 they compile; where ``/proc`` is missing (not Linux) it does nothing.
@@ -25,6 +25,8 @@ import pathlib
 from typing import Optional
 
 import jax
+
+from mjxfall.sim import executables
 
 #: Share of ``vm.max_map_count`` past which compiled programs are released.
 DEFAULT_SHARE = 0.5
@@ -68,5 +70,6 @@ def release_if_crowded(share: float = DEFAULT_SHARE, limit: Optional[int] = None
     if count is None or count <= share * (map_limit() if limit is None else limit):
         return False
     jax.clear_caches()
+    executables.release_all()
     gc.collect()
     return True

@@ -75,7 +75,7 @@ from mjxfall.kernels.planner import PlannerConfig, RobotState, default_planner_c
 from mjxfall.kernels.push import Push, push_start
 from mjxfall.kernels.support import capture_point, support_polygon
 from mjxfall.kernels.triggers import collinearity_residual, fall_trigger
-from mjxfall.sim import engine, mjx_state, outcomes, program_memory, segments
+from mjxfall.sim import engine, executables, mjx_state, outcomes, program_memory, segments
 from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
 from mjxfall.sim.pd import joint_pd_torques, torques_to_ctrl
 from mjxfall.sim.pre_fall import PreFall
@@ -620,7 +620,7 @@ def _run(m, pushes, objects, carry, robot, tables, config, warp=None):
                               n_steps=config.n_steps, segment_steps=config.segment_steps, done=lambda c: c.done)
 
 
-_run_jit = jax.jit(_run, static_argnames=("robot", "tables"))
+_run_jit = executables.Program(_run, static_argnames=("robot", "tables"))
 
 
 # --------------------------------------------------------------------------

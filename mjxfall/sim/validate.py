@@ -30,7 +30,7 @@ from mjxfall.kernels.angles import wrap_angle
 from mjxfall.kernels.planner import Plan, PlannerConfig, plan_fall
 from mjxfall.kernels.push import Push
 from mjxfall.kernels.robot_params import RobotParams
-from mjxfall.sim import outcomes, rollout
+from mjxfall.sim import executables, outcomes, rollout
 from mjxfall.sim import shaping as sh
 from mjxfall.sim.controller import CONTROLLER_VARIANTS, check_controller_variant, controller_for
 from mjxfall.sim.outcomes import GeomTables, Outcome
@@ -76,7 +76,7 @@ def _plan_batch(states, objects, steady, robot_params, planner_config):
     return jax.vmap(plan_fall, in_axes=(0, 0, 0, None, None))(states, objects, steady, robot_params, planner_config)
 
 
-_plan_batch_jit = jax.jit(_plan_batch)
+_plan_batch_jit = executables.Program(_plan_batch)
 
 
 def plan_batch(p1: Pass1Result, objects, robot_params: RobotParams, planner_config: PlannerConfig) -> Plan:

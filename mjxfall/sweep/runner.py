@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 import pathlib
 import time
 from typing import Callable, Optional, Protocol
@@ -32,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from mjxfall.kernels.push import plan_push
-from mjxfall.sim import program_memory
+from mjxfall.sim import executables, program_memory
 from mjxfall.sim.outcomes import STATUS_LABELS
 from mjxfall.sweep.config import WALK, ConfigError, ResolvedSweep, model_spec_path
 from mjxfall.sweep.devices import enable_compilation_cache, rollout_slots, shard_batch
@@ -41,14 +42,21 @@ from mjxfall.sweep.plan_tier import STRATEGY_LABELS as LABELS
 from mjxfall.sweep.plan_tier import plan_tier_columns, planner_columns
 
 STATUS = np.array(STATUS_LABELS)
+#: The folder of the compilation cache that keeps the MJX passes' whole executables.
+EXECUTABLES_FOLDER = "executables"
+#: ``MJXFALL_EXECUTABLES=0`` keeps them out (the compilation cache stays on).
+EXECUTABLES_ENV = "MJXFALL_EXECUTABLES"
 
 #: Timing of the last run_shard call in this process: {"seconds", "first_call"} (for progress reports).
 LAST_TIMING: dict = {}
 
 
 def enable_compile_cache(path: Optional[str] = None) -> Optional[str]:
-    """JAX's persistent compilation cache, on (``mjxfall.sweep.devices.enable_compilation_cache``)."""
+    """JAX's persistent compilation cache, on (``mjxfall.sweep.devices.enable_compilation_cache``), and the
+    MJX passes' executables kept in its ``executables`` folder (``mjxfall.sim.executables``)."""
     target = enable_compilation_cache(path)
+    if target is not None and executables.folder() is None and os.environ.get(EXECUTABLES_ENV, "1") != "0":
+        executables.enable(target / EXECUTABLES_FOLDER)
     return None if target is None else str(target)
 
 
