@@ -1,5 +1,5 @@
-"""Shared test set-up: XLA:CPU's compile flags, JAX's persistent compilation cache, and compiled programs
-released per module.
+"""Shared test set-up: XLA:CPU's compile flags, JAX's persistent compilation cache, the executables store, and
+compiled programs released per module.
 
 The cache lives outside the checkout, in ``$XDG_CACHE_HOME/mjxfall/jax-tests``
 (else ``~/.cache/mjxfall/jax-tests``; ``MJXFALL_TEST_CACHE`` moves it), so that
@@ -14,6 +14,12 @@ in well under a second each, and loading them is faster still (a warm suite
 took 408 s with them, 467 s with only the programs that compiled in over a
 second). At the start of a run the folder is cut to ``CACHE_LIMIT_BYTES``,
 the least recently written entries first.
+
+Its ``executables`` folder keeps the MJX passes' executables whole
+(``mjxfall.sim.executables``, as ``mjxfall sweep`` does): a module that runs
+pass 1, the planner batch or pass 2 with a robot and shapes another module
+(or an earlier run) used loads the program without tracing or lowering it,
+where the compilation cache alone would trace and lower it first.
 """
 
 import gc
@@ -68,6 +74,16 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 # every entry's key: a copied or moved folder would miss every entry. The suite runs on the CPU, where those caches
 # hold nothing.
 jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
+
+# The MJX passes' executables kept whole (mjxfall.sim.executables), where `mjxfall sweep` keeps them under this
+# cache: a module that runs a pass another module (or an earlier run) compiled, with the same robot by content and
+# the same shapes, loads it without tracing or lowering it. Bounded as the cache is, the least recently used first
+# (an edit to the package's source makes every key new).
+from mjxfall.sim import executables as _executables  # noqa: E402
+
+_executables.enable(_CACHE / "executables")
+if "PYTEST_XDIST_WORKER" not in os.environ:
+    _executables.prune(_CACHE / "executables", CACHE_LIMIT_BYTES)
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import pathlib
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -55,6 +56,9 @@ def test_keys_follow_content_not_identity():
     assert SCALED.key(jnp.ones(4, jnp.float32), gains=Gains(np.array([1.0, 2.0, 3.0, 4.0]), "a")) != base
     assert SCALED.key(jnp.ones(3, jnp.float16), gains=Gains(np.array([1.0, 2.0, 3.0]), "a")) != base
     assert SCALED.key(jnp.zeros(3, jnp.float32), gains=Gains(np.array([1.0, 2.0, 3.0]), "a")) == base  # values: traced
+    assert SCALED.key(np.zeros(3, np.float32), gains=Gains(np.array([1.0, 2.0, 3.0]), "a")) == base  # as jit: one trace
+    committed = jax.device_put(jnp.ones(3, jnp.float32), jax.devices()[0])
+    assert SCALED.key(committed, gains=Gains(np.array([1.0, 2.0, 3.0]), "a")) != base  # placed: jit keys its sharding
 
 
 def test_what_cannot_be_keyed_runs_as_plain_jit(tmp_path):
@@ -69,9 +73,31 @@ def test_what_cannot_be_keyed_runs_as_plain_jit(tmp_path):
         inside = jax.jit(lambda x: SCALED(x, gains=Gains(np.array([2.0, 2.0, 2.0]), "a")))(jnp.ones(3))
         np.testing.assert_array_equal(inside, [2.0, 2.0, 2.0])
         assert executables.STATS["plain"] == plain + 1  # traced arguments: the outer program compiles it
+        with jax.disable_jit():
+            np.testing.assert_array_equal(SCALED(jnp.ones(3), gains=Gains(np.array([3.0, 3.0, 3.0]), "a")), [3.0] * 3)
+        assert executables.STATS["plain"] == plain + 2  # eager, as jax.jit is under disable_jit
         assert list(tmp_path.iterdir()) == []
     finally:
         executables.enable(previous)
+
+
+def test_the_key_follows_the_source_of_the_layers_a_pass_is_made_of(tmp_path):
+    """An edit to kernels, robot, sim or a shared helper is a new key; one to the sweep, store, report or CLI
+    (which a pass cannot import: tests/test_layers.py) keeps every key."""
+    package = tmp_path / "mjxfall"
+    shutil.copytree(ROOT / "mjxfall", package, ignore=shutil.ignore_patterns("__pycache__"))
+    base = executables.source_digest(package)
+    assert base == executables.source_digest(ROOT / "mjxfall")
+    for edited, same in (("sweep/runner.py", True), ("report/build.py", True), ("cli.py", True), ("store.py", True),
+                         ("sim/pass2.py", False), ("kernels/planner.py", False), ("robot/model.py", False),
+                         ("_struct.py", False)):
+        path = package / edited
+        original = path.read_bytes()
+        path.write_bytes(original + b"\n# an edit\n")
+        assert (executables.source_digest(package) == base) is same, edited
+        path.write_bytes(original)
+    (package / "sim" / "new_stage.py").write_text("X = 1\n")
+    assert executables.source_digest(package) != base  # a new module of a traced layer
 
 
 def test_the_store_keeps_its_size_bound(tmp_path):

@@ -69,7 +69,7 @@ DIR_TOL = math.radians(2.0)
 
 
 _PASS2_TRACES = []
-_PASS2_EXECUTABLES = []  # one entry per executable of pass 2 XLA made (compiled or loaded from the persistent cache)
+_PASS2_EXECUTABLES = []  # one entry per executable of pass 2 XLA made (compiled, or loaded from the persistent cache)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -285,9 +285,10 @@ def test_pass2_stops_once_every_environment_is_finished(validation, config, robo
 
 def test_pass2_compiled_once(validation, hand):
     """validate()'s pass 2 (a planner Plan on pass 1's device arrays) and the hand-built ExecutionPlans (on pass 1's
-    results round-tripped through NumPy, as ``hand`` does) share one trace and one executable."""
-    assert len(_PASS2_TRACES) == 1
-    assert len(_PASS2_EXECUTABLES) == 1, _PASS2_EXECUTABLES
+    results round-tripped through NumPy, as ``hand`` does) share one executable: traced and compiled once here, or
+    loaded whole from the executables store (tests/conftest.py keeps it on) where another module kept it."""
+    assert len(P2._pass2_jit._loaded) == 1  # one executable held, under one key
+    assert len(_PASS2_TRACES) == len(_PASS2_EXECUTABLES) <= 1, (_PASS2_TRACES, _PASS2_EXECUTABLES)
 
 
 # -------------------------------------------------------------------- oracle

@@ -7,7 +7,10 @@ GPU sweep 27 of 42.7 s, on a CPU 39.6 of 44.5 s (benchmarks/README.md).
 A :class:`Program` keys its executables by what its trace is made of
 instead, all of it known before tracing:
 
-* the function (module and name) and the source of the ``mjxfall`` package;
+* the function (module and name) and the source of the parts of the
+  package a pass is made of: the kernels, robot and sim layers and the
+  shared helpers (``tests/test_layers.py`` keeps them from importing the
+  sweep, store, report or CLI, so an edit there keeps every key);
 * the versions of jax, jaxlib, mujoco and numpy, ``XLA_FLAGS``, the JAX
   settings that change a trace, the backend and its devices;
 * the static arguments by content (arrays by their bytes, an ``MjModel``
@@ -16,16 +19,18 @@ instead, all of it known before tracing:
 * the dynamic arguments by tree structure (with its static fields by
   content, as above), shapes, dtypes and placement.
 
-On a miss it traces, lowers and compiles as ``jax.jit`` would (the
-persistent cache still serves the compile) and writes the serialised
-executable; on a hit it loads it and calls it. Anything it cannot key by
+On a miss it traces, lowers and compiles as ``jax.jit`` would (afresh,
+without the persistent cache: :func:`_fresh_compile` says why) and writes
+the serialised executable; on a hit it loads it and calls it. Anything it cannot key by
 content (a function from outside the package, an object it does not know)
 makes that call a plain ``jax.jit`` call: a miss costs the usual start-up,
 never a wrong program. The store is off until :func:`enable` names a
 folder; ``mjxfall sweep`` puts it beside the compilation cache.
 
-A module-level setting of the package changed at run time (a test's
-``monkeypatch``) is not in the key: leave the store off in such a process.
+A module-level setting of the package changed at run time is not in the
+key unless :func:`_environment` reads it (``lapack_guard.needed()`` and
+``pendulum.MATERIALIZE`` are): leave the store off in a process that
+patches another. Under ``jax.disable_jit`` a call is the plain one.
 """
 
 from __future__ import annotations
@@ -59,6 +64,8 @@ _TRACE_SETTINGS = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_
 
 _FOLDER: Optional[pathlib.Path] = None
 _PACKAGE = pathlib.Path(__file__).resolve().parents[1]
+#: The package's source that a compiled pass can be made of (its layers up to sim and the shared helpers).
+TRACED_SOURCES = ("kernels", "robot", "sim", "__init__.py", "_struct.py", "_io.py")
 
 
 class Unkeyable(TypeError):
@@ -79,15 +86,23 @@ def folder() -> Optional[pathlib.Path]:
     return _FOLDER
 
 
-@functools.lru_cache(maxsize=1)
-def _package_digest() -> str:
+def source_digest(package: pathlib.Path) -> str:
+    """sha256 of the ``TRACED_SOURCES`` of the package at ``package``: their paths and bytes."""
     digest = hashlib.sha256()
-    for path in sorted(_PACKAGE.rglob("*.py")):
-        digest.update(str(path.relative_to(_PACKAGE)).encode())
-        digest.update(path.read_bytes())
+    for part in TRACED_SOURCES:
+        root = package / part
+        for path in sorted(root.rglob("*.py")) if root.is_dir() else [root]:
+            digest.update(str(path.relative_to(package)).encode())
+            digest.update(path.read_bytes())
     return digest.hexdigest()
 
 
+@functools.lru_cache(maxsize=1)
+def _package_digest() -> str:
+    return source_digest(_PACKAGE)
+
+
+@functools.lru_cache(maxsize=None)
 def _version(dist: str) -> str:
     try:
         return importlib.metadata.version(dist)
@@ -230,14 +245,19 @@ class _Digest:
 
 
 def _leaf_signature(x) -> tuple:
+    """What ``jax.jit`` keys an argument by: dtype, shape, weak type, and the placement of a committed array.
+
+    A NumPy array and an uncommitted JAX array of the same dtype and shape share a key, as they share a trace
+    (both go to the default device)."""
     if isinstance(x, jax.core.Tracer):  # called inside another trace: that trace compiles it
         raise Unkeyable("a traced argument")
     if isinstance(x, jax.Array):
         sharding = x.sharding
-        return ("array", str(x.dtype), x.shape, bool(getattr(x, "weak_type", False)), x.committed,
-                tuple(sorted(d.id for d in sharding.device_set)), repr(getattr(sharding, "spec", None)))
+        placement = ((tuple(sorted(d.id for d in sharding.device_set)), repr(getattr(sharding, "spec", None)))
+                     if x.committed else None)
+        return ("array", str(x.dtype), x.shape, bool(getattr(x, "weak_type", False)), placement)
     if isinstance(x, (np.ndarray, np.generic)):
-        return ("numpy", str(x.dtype), np.shape(x))
+        return ("array", str(x.dtype), np.shape(x), False, None)
     if isinstance(x, (bool, int, float, complex)):
         return ("python", type(x).__name__)
     raise Unkeyable(f"leaf {type(x).__qualname__}")
@@ -285,6 +305,8 @@ class Program:
         try:
             if store is None:
                 raise Unkeyable("the store is off")
+            if jax.config.jax_disable_jit:
+                raise Unkeyable("jit is disabled")
             key = self.key(*args, **kwargs)
         except Unkeyable:
             STATS["plain"] += 1
