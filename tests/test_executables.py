@@ -100,6 +100,33 @@ def test_the_key_follows_the_source_of_the_layers_a_pass_is_made_of(tmp_path):
     assert executables.source_digest(package) != base  # a new module of a traced layer
 
 
+def called_back(x):
+    jax.debug.callback(lambda v: None, x)  # a host callback: its executable cannot be serialised
+    return x * 2.0
+
+
+CALLED_BACK = executables.Program(called_back)
+
+
+def test_an_executable_that_cannot_be_kept_runs_and_later_calls_are_plain_jit(tmp_path):
+    """It is compiled once and not kept; the store remembers, so a later call with its key (another process, or
+    after a release) is a plain jit call, which the compilation cache serves, not a fresh compile."""
+    previous = executables.folder()
+    executables.enable(tmp_path)
+    try:
+        before = dict(executables.STATS)
+        np.testing.assert_array_equal(CALLED_BACK(jnp.ones(3)), [2.0] * 3)
+        assert executables.STATS["not kept"] == before["not kept"] + 1
+        assert [p.suffix for p in tmp_path.iterdir()] == [executables.NOT_KEPT_SUFFIX]
+        CALLED_BACK.release()
+        np.testing.assert_array_equal(CALLED_BACK(jnp.ones(3) + 1.0), [4.0] * 3)
+        assert executables.STATS["not kept"] == before["not kept"] + 1
+        assert executables.STATS["plain"] == before["plain"] + 1
+        assert executables.STATS["compiled"] == before["compiled"]
+    finally:
+        executables.enable(previous)
+
+
 def test_the_store_keeps_its_size_bound(tmp_path):
     for i, size in enumerate([300, 300, 300]):
         path = tmp_path / f"{i}{executables.SUFFIX}"

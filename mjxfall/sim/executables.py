@@ -53,9 +53,11 @@ import jax
 import numpy as np
 
 #: Bumped when the key's recipe or the file format changes (older entries then miss).
-FORMAT = 1
+FORMAT = 2
 #: An entry's file name: its key and this suffix.
 SUFFIX = ".exe"
+#: An empty file under a key whose executable could not be serialised: calls with that key are plain jit calls.
+NOT_KEPT_SUFFIX = ".not-kept"
 #: The store's size bound, bytes; past it the least recently used entries go (an MJX pass is 5-15 MB).
 LIMIT_BYTES = 4 * 1024**3
 #: JAX settings that change what a function traces to.
@@ -313,18 +315,26 @@ class Program:
             return self.jitted(*args, **kwargs)
         compiled = self._loaded.get(key)
         if compiled is None:
+            if (store / f"{key}{NOT_KEPT_SUFFIX}").exists():  # found unserialisable before: the compilation cache's
+                STATS["plain"] += 1
+                return self.jitted(*args, **kwargs)
             path = store / f"{key}{SUFFIX}"
-            compiled = _load(path)
+            in_tree = jax.tree_util.tree_structure((args, self._split(kwargs)[1]))
+            compiled = _load(path, in_tree)
             if compiled is not None:
                 STATS["loaded"] += 1
             else:
                 with _fresh_compile():
                     compiled = self.jitted.lower(*args, **kwargs).compile()
-                STATS["compiled" if _save(path, compiled) else "not kept"] += 1
+                if _save(path, compiled, in_tree):
+                    STATS["compiled"] += 1
+                else:  # a later process calls it as plain jit, served by the compilation cache, not afresh
+                    STATS["not kept"] += 1
+                    _mark_not_kept(store / f"{key}{NOT_KEPT_SUFFIX}")
             self._loaded[key] = compiled
         _, dynamic = self._split(kwargs)
-        # A loaded executable's tree holds its own copies of the static fields, which some types compare by
-        # identity: the arguments travel in that tree (the key has checked that they match by content).
+        # The executable's tree holds the static fields of the call that compiled or loaded it, which some types
+        # compare by identity: a later call's arguments travel in that tree (its key matched them by content).
         args, dynamic = compiled.in_tree.unflatten(jax.tree_util.tree_leaves((args, dynamic)))
         return compiled(*args, **dynamic)
 
@@ -377,7 +387,8 @@ def _prepare_runtime() -> None:
     jax.jit(jax.numpy.linalg.cholesky).lower(np.eye(2, dtype=np.float32))
 
 
-def _load(path: pathlib.Path):
+def _load(path: pathlib.Path, in_tree):
+    """The executable kept under ``path``, for a call whose arguments have the tree ``in_tree``; None if absent."""
     from jax.experimental import serialize_executable
 
     try:
@@ -386,7 +397,7 @@ def _load(path: pathlib.Path):
         return None
     _prepare_runtime()
     try:
-        serialized, in_tree, out_tree = pickle.loads(payload)
+        serialized, out_tree = pickle.loads(payload)
         compiled = serialize_executable.deserialize_and_load(serialized, in_tree, out_tree)
     except Exception:  # a truncated, stale or foreign entry: compile instead
         return None
@@ -397,13 +408,20 @@ def _load(path: pathlib.Path):
     return compiled
 
 
-def _save(path: pathlib.Path, compiled) -> bool:
-    """Write ``compiled`` under ``path``; False if it cannot be serialised. Then bound the folder's size."""
+def _save(path: pathlib.Path, compiled, in_tree) -> bool:
+    """Write ``compiled`` under ``path``; False if it cannot be serialised. Then bound the folder's size.
+
+    The arguments' tree is not written: a later call rebuilds it from its own arguments (``in_tree``, which must
+    be the executable's), so static fields that cannot be pickled (a closure as a pre-fall controller) do not
+    keep a program out of the store.
+    """
     from jax.experimental import serialize_executable
 
+    if compiled.in_tree != in_tree:
+        return False
     try:
-        serialized, in_tree, out_tree = serialize_executable.serialize(compiled)
-        payload = pickle.dumps((serialized, in_tree, out_tree))
+        serialized, _, out_tree = serialize_executable.serialize(compiled)
+        payload = pickle.dumps((serialized, out_tree))
     except Exception:  # not serialisable (closed-over constants, foreign custom calls): it runs, it is not kept
         return False
     # Written to a temporary name and renamed: a reader never sees half an entry.
@@ -412,6 +430,13 @@ def _save(path: pathlib.Path, compiled) -> bool:
     os.replace(tmp.name, path)
     prune(path.parent, LIMIT_BYTES)
     return True
+
+
+def _mark_not_kept(path: pathlib.Path) -> None:
+    try:
+        path.touch()
+    except OSError:  # a read-only store: this process compiles it afresh next time too
+        pass
 
 
 def prune(folder: pathlib.Path, limit: int) -> None:
