@@ -62,8 +62,6 @@ def main(argv=None) -> dict:
     parser.add_argument("--out", type=pathlib.Path, default=None, help="JSON path")
     args = parser.parse_args(argv)
 
-    import pandas as pd
-
     from mjxfall import store
 
     extra = ["--quiet"] + (["--tier", args.tier] if args.tier else [])

@@ -56,6 +56,9 @@ def test_keys_follow_content_not_identity():
     assert SCALED.key(jnp.ones(4, jnp.float32), gains=Gains(np.array([1.0, 2.0, 3.0, 4.0]), "a")) != base
     assert SCALED.key(jnp.ones(3, jnp.float16), gains=Gains(np.array([1.0, 2.0, 3.0]), "a")) != base
     assert SCALED.key(jnp.zeros(3, jnp.float32), gains=Gains(np.array([1.0, 2.0, 3.0]), "a")) == base  # values: traced
+    here, there = (pathlib.Path(folder) / "models" / "robot.xml" for folder in ("/work/a", "/tmp/clone"))
+    assert SCALED.key(x, gains=Gains(np.ones(3), here)) == SCALED.key(x, gains=Gains(np.ones(3), there))  # moved
+    assert SCALED.key(x, gains=Gains(np.ones(3), here)) != SCALED.key(x, gains=Gains(np.ones(3), here.with_name("b")))
     assert SCALED.key(np.zeros(3, np.float32), gains=Gains(np.array([1.0, 2.0, 3.0]), "a")) == base  # as jit: one trace
     committed = jax.device_put(jnp.ones(3, jnp.float32), jax.devices()[0])
     assert SCALED.key(committed, gains=Gains(np.array([1.0, 2.0, 3.0]), "a")) != base  # placed: jit keys its sharding

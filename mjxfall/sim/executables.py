@@ -15,7 +15,8 @@ instead, all of it known before tracing:
   settings that change a trace, the backend and its devices;
 * the static arguments by content (arrays by their bytes, an ``MjModel``
   by its binary, dataclasses field by field, functions of this package by
-  name and closure);
+  name and closure, paths by their file name only, so that a moved or
+  cloned checkout keeps its keys);
 * the dynamic arguments by tree structure (with its static fields by
   content, as above), shapes, dtypes and placement.
 
@@ -164,7 +165,9 @@ class _Digest:
         elif isinstance(x, jax.Array):
             self.value(np.asarray(x))
         elif isinstance(x, pathlib.PurePath):
-            self.add("path", str(x))
+            # By name only: a pass reads no file at trace time (what it loaded from one is keyed by content), and
+            # a checkout moved or cloned elsewhere keeps its keys, as the compilation cache's do.
+            self.add("path", x.name)
         elif isinstance(x, (tuple, list, frozenset, set)):
             items = sorted(x, key=repr) if isinstance(x, (set, frozenset)) else x
             self.add(type(x).__qualname__, str(len(items)))
