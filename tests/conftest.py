@@ -78,7 +78,7 @@ jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
 # The MJX passes' executables kept whole (mjxfall.sim.executables), where `mjxfall sweep` keeps them under this
 # cache: a module that runs a pass another module (or an earlier run) compiled, with the same robot by content and
 # the same shapes, loads it without tracing or lowering it. Bounded as the cache is, the least recently used first
-# (an edit to the package's source makes every key new).
+# (an edit to the kernels, robot or sim source makes their keys new).
 from mjxfall.sim import executables as _executables  # noqa: E402
 
 _executables.enable(_CACHE / "executables")
