@@ -53,13 +53,9 @@ def _test_cache_dir() -> pathlib.Path:
 
 def prune_cache(folder: pathlib.Path, limit: int) -> None:
     """Delete the oldest files (by modification time) until the folder holds at most ``limit`` bytes."""
-    files = sorted((p for p in folder.iterdir() if p.is_file()), key=lambda p: p.stat().st_mtime)
-    total = sum(p.stat().st_size for p in files)
-    for p in files:
-        if total <= limit:
-            break
-        total -= p.stat().st_size
-        p.unlink(missing_ok=True)
+    from mjxfall.sim import executables
+
+    executables.prune(folder, limit, pattern="*")
 
 
 _CACHE = _test_cache_dir()

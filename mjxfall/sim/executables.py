@@ -295,7 +295,9 @@ class Program:
 
     def key(self, *args, **kwargs) -> str:
         """The store's key of a call with these arguments, a sha256 hex string (raises :class:`Unkeyable`)."""
-        static, dynamic = self._split(kwargs)
+        return self._key(args, *self._split(kwargs))
+
+    def _key(self, args: tuple, static: dict, dynamic: dict) -> str:
         digest = _Digest()
         digest.add(self.name)
         digest.value(_environment())
@@ -307,12 +309,13 @@ class Program:
 
     def __call__(self, *args, **kwargs):
         store = _FOLDER
+        static, dynamic = self._split(kwargs)
         try:
             if store is None:
                 raise Unkeyable("the store is off")
             if jax.config.jax_disable_jit:
                 raise Unkeyable("jit is disabled")
-            key = self.key(*args, **kwargs)
+            key = self._key(args, static, dynamic)
         except Unkeyable:
             STATS["plain"] += 1
             return self.jitted(*args, **kwargs)
@@ -322,7 +325,7 @@ class Program:
                 STATS["plain"] += 1
                 return self.jitted(*args, **kwargs)
             path = store / f"{key}{SUFFIX}"
-            in_tree = jax.tree_util.tree_structure((args, self._split(kwargs)[1]))
+            in_tree = jax.tree_util.tree_structure((args, dynamic))
             compiled = _load(path, in_tree)
             if compiled is not None:
                 STATS["loaded"] += 1
@@ -335,7 +338,6 @@ class Program:
                     STATS["not kept"] += 1
                     _mark_not_kept(store / f"{key}{NOT_KEPT_SUFFIX}")
             self._loaded[key] = compiled
-        _, dynamic = self._split(kwargs)
         # The executable's tree holds the static fields of the call that compiled or loaded it, which some types
         # compare by identity: a later call's arguments travel in that tree (its key matched them by content).
         args, dynamic = compiled.in_tree.unflatten(jax.tree_util.tree_leaves((args, dynamic)))
@@ -442,14 +444,17 @@ def _mark_not_kept(path: pathlib.Path) -> None:
         pass
 
 
-def prune(folder: pathlib.Path, limit: int) -> None:
-    """Delete the least recently used entries (by modification time: a load touches it) past ``limit`` bytes."""
+def prune(folder: pathlib.Path, limit: int, pattern: str = f"*{SUFFIX}") -> None:
+    """Delete the least recently used files matching ``pattern`` (by modification time: a load touches an entry)
+    until those left hold at most ``limit`` bytes. Folders are left alone."""
     entries = []
-    for path in folder.glob(f"*{SUFFIX}"):
+    for path in folder.glob(pattern):
         try:
-            entries.append((path.stat().st_mtime, path.stat().st_size, path))
+            stat = path.stat()
         except OSError:  # removed meanwhile by another process
             continue
+        if path.is_file():
+            entries.append((stat.st_mtime, stat.st_size, path))
     total = sum(size for _, size, _ in entries)
     for _, size, path in sorted(entries):
         if total <= limit:

@@ -12,8 +12,9 @@ planning for many robots) dies of it.
 :func:`release_if_crowded` counts the process's mappings and, past
 ``share`` of the limit, drops JAX's in-memory compiled programs
 (``jax.clear_caches()``, the executables of ``mjxfall.sim.executables``
-and a garbage collection; the 80 programs above then hold none): later calls trace again and load their programs from the
-persistent compilation cache, or compile them. The MJX passes
+and a garbage collection; the 80 programs above then hold none): later
+calls trace again and load their programs from the persistent compilation
+cache or the executables store, or compile them. The MJX passes
 (``rollout.pass1``, ``pass2.pass2``) and every sweep shard call it before
 they compile; where ``/proc`` is missing (not Linux) it does nothing.
 """
