@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # Every GPU figure in benchmarks/README.md from one command, on a machine with JAX (CUDA)
 # and the project's dependencies importable (PYTHONPATH=$PWD); results go under $OUT
-# (default benchmarks/results/gpu). Parts: planner, sweep, validate, profile (default: all).
+# (default benchmarks/results/gpu). Parts: planner, sweep, split, validate, profile, startup, warm (default: all;
+# warm runs the Warp implementation too, which needs warp-lang: pip install 'mjxfall[warp]').
 #
 #   OUT=/tmp/gpu benchmarks/gpu.sh planner sweep
 set -uo pipefail
 out=${OUT:-benchmarks/results/gpu}
 mkdir -p "$out"
 parts=("$@")
-[ ${#parts[@]} -eq 0 ] && parts=(planner sweep split validate profile)
+[ ${#parts[@]} -eq 0 ] && parts=(planner sweep split validate profile startup warm)
 mjxfall() { python -c 'import sys; from mjxfall.cli import main; sys.exit(main(sys.argv[1:]))' "$@"; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
 
@@ -67,6 +68,13 @@ PY
   profile)
     # Where the bare step's time goes: model variants (fewer pairs, fewer iterations, no contact) vs C.
     python -m benchmarks.contact_profile --batch 8192 --out "$out/contact-profile-gpu.json" ;;
-  *) echo "unknown part: $part (planner, sweep, split, validate, profile)" >&2; exit 2 ;;
+  startup)
+    # New processes: an empty cache, the compilation cache alone, executables compiled and kept, then loaded.
+    python benchmarks/startup.py benchmarks/sweep_10k.toml --out "$out/startup-gpu.json" ;;
+  warm)
+    # One process kept warm: the same sweep three times per implementation.
+    python benchmarks/warm_process.py benchmarks/sweep_10k.toml --impl warp jax --runs 3 \
+      --out "$out/warm-process-gpu.json" ;;
+  *) echo "unknown part: $part (planner, sweep, split, validate, profile, startup, warm)" >&2; exit 2 ;;
   esac
 done

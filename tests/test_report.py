@@ -15,6 +15,7 @@ import shutil
 import subprocess
 import sys
 
+import jax.monitoring
 import numpy as np
 import pandas as pd
 import pytest
@@ -277,4 +278,26 @@ def test_a_second_process_loads_the_sweeps_executables_and_writes_the_same_rows(
     assert done.returncode == 0, done.stderr[-2000:]
     assert re.search(r"MJX passes: 3 executables loaded from .*, 0 compiled", " ".join(done.stdout.split())), \
         done.stdout
+    pd.testing.assert_frame_equal(store.read_dataset(out), store.read_dataset(validate_dataset))
+
+
+def test_a_second_sweep_in_the_same_process_traces_and_compiles_nothing(workdir, validate_dataset):
+    """A process kept warm across sweeps (a notebook, a service, benchmarks/warm_process.py) pays its start-up
+    once: a second ``mjxfall sweep`` of the same shapes in the same process traces, lowers and compiles nothing
+    (a program built afresh per call, such as a new closure under jit, would), and its rows equal the first's
+    bit for bit."""
+    stages = ("jaxpr_trace_duration", "jaxpr_to_mlir_module_duration", "backend_compile_duration")
+    events = []
+
+    def listen(event: str, seconds: float, **kwargs) -> None:
+        if event.rsplit("/", 1)[-1] in stages:
+            events.append((event.rsplit("/", 1)[-1], kwargs.get("fun_name", "")))
+
+    out = workdir / "validate_same_process"
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        assert main(["sweep", str(workdir / "validate.toml"), "--out", str(out), "--quiet"]) == 0
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert events == []
     pd.testing.assert_frame_equal(store.read_dataset(out), store.read_dataset(validate_dataset))
