@@ -14,7 +14,7 @@ from mjxfall.robot.asimo_like import asimo_like_params
 
 ROBOT = asimo_like_params()
 SETTINGS = dict(dt=0.02, n_steps=75)  # the planner's defaults
-LANES = 200  # two Pallas blocks of 128, the second one padded
+LANES = 200  # Pallas blocks of BLOCK lanes (not a multiple of it: the last block is padded)
 TOUCHDOWN = 0.3
 
 
@@ -117,8 +117,8 @@ def test_nested_vmaps_fold_into_one_call(lanes, scan_and_pallas):
     _, flat = scan_and_pallas
     shaped = [x.reshape((8, 25) + x.shape[1:]) for x in lanes]
     nested = jax.jit(jax.vmap(jax.vmap(lambda p, v, poly, m: predict_fall_end(p, v, poly, m, TOUCHDOWN, **SETTINGS))))
-    jaxpr = str(jax.make_jaxpr(nested)(*shaped))  # one kernel over the 200 lanes: 2 blocks, not 8 calls of 25
-    assert jaxpr.count("pallas_call") == 1 and "grid=(2,)" in jaxpr
+    jaxpr = str(jax.make_jaxpr(nested)(*shaped))  # one kernel over the LANES lanes in blocks, not 8 calls of 25
+    assert jaxpr.count("pallas_call") == 1 and f"grid=({-(-LANES // BLOCK)},)" in jaxpr
     out = jax.device_get(nested(*shaped))
     for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(flat)):
         np.testing.assert_array_equal(np.asarray(a).reshape(np.shape(b)), b)

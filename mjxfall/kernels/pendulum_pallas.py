@@ -38,9 +38,12 @@ from mjxfall.kernels import pendulum
 from mjxfall.kernels.pendulum import _Edge
 
 #: Lanes per Pallas program (a power of two, as Triton's blocks must be) and warps of 32 threads per
-#: program: one lane per thread. Read when a caller is traced.
-BLOCK = 128
-NUM_WARPS = 4
+#: program: one lane per thread. Read when a caller is traced. One warp of 32 lanes planned fastest on one
+#: H100 (benchmarks/README.md: 8.1 M pushes/s, against 7.3 M for 64 x 2, 6.7 M for 128 x 4, 5.7 M for 16 x 1
+#: and 5.2 M for 64 x 1): a smaller block stops sooner once its lanes are done, and one lane per thread
+#: keeps every thread busy.
+BLOCK = 32
+NUM_WARPS = 1
 
 _EDGE_FIELDS = _Edge._fields  # sx, sy, ex, ey, ux, uy, length, proper, valid
 _OUT_FIELDS = ("px", "py", "pz", "vx", "vy", "vz", "time", "falls", "recovered", "pivot_x", "pivot_y", "is_vertex")
