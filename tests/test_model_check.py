@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import pathlib
 
+import jax.monitoring
 import pytest
 
 from mjxfall.cli import main
@@ -87,3 +88,24 @@ def test_a_com_outside_the_soles_is_a_problem():
     check = model_check.support_check(far)
     assert not check.ok and "outside the support polygon" in check.value and "[pose]" in check.fix
     assert model_check.support_check(params).ok
+
+
+def test_the_support_check_is_one_compiled_program():
+    """Every sweep runs the support check before its first shard: as one jitted program (traced and lowered
+    once, then the persistent cache's), not op by op (a few hundred eager programs compiled in every process,
+    6 of a loaded sweep's 30 s on a 2-core CPU)."""
+    params = load_robot(None, MODELS / "asimo_like.toml").planner_params()
+    events = []
+
+    def listen(event: str, seconds: float, **kwargs) -> None:
+        stage = event.rsplit("/", 1)[-1]
+        if stage in ("jaxpr_trace_duration", "jaxpr_to_mlir_module_duration"):
+            events.append(stage)
+
+    model_check._com_depth_in_soles.cache_clear()  # a new jit: its first call traces
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        assert model_check.support_check(params).ok
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert sorted(events) == ["jaxpr_to_mlir_module_duration", "jaxpr_trace_duration"]

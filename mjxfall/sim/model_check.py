@@ -141,14 +141,26 @@ def _support_check(robot) -> Check:
     return support_check(robot.planner_params())
 
 
-def support_check(p) -> Check:
-    """The CoM (the origin of ``p.foot_positions``) against the support polygon of both soles."""
+@functools.cache
+def _com_depth_in_soles():
+    """Jitted (foot_positions (2, 2) m, foot_yaws (2,) rad, sole_half_extents (2,) m) -> how far the origin
+    lies inside the support polygon of both soles, m (negative outside). One program: run op by op, the
+    polygon's few dozen small operations were compiled one at a time in every process (every sweep)."""
+    import jax
     import jax.numpy as jnp
 
     from mjxfall.kernels.support import polygon_signed_distance, support_polygon
 
-    verts, mask = support_polygon(p.foot_positions, p.foot_yaws, p.sole_half_extents, jnp.ones(2, bool))
-    inside = -float(polygon_signed_distance(jnp.zeros(2), verts, mask))  # CoM at the origin
+    def depth(foot_positions, foot_yaws, sole_half_extents):
+        verts, mask = support_polygon(foot_positions, foot_yaws, sole_half_extents, jnp.ones(2, bool))
+        return -polygon_signed_distance(jnp.zeros(2, verts.dtype), verts, mask)
+
+    return jax.jit(depth)
+
+
+def support_check(p) -> Check:
+    """The CoM (the origin of ``p.foot_positions``) against the support polygon of both soles."""
+    inside = float(_com_depth_in_soles()(p.foot_positions, p.foot_yaws, p.sole_half_extents))  # CoM at the origin
     if inside > 0:
         return Check("CoM over the soles (nominal pose)", f"{_fmt_m(inside)} inside the support polygon", True)
     return Check("CoM over the soles (nominal pose)", f"{_fmt_m(-inside)} outside the support polygon", False,

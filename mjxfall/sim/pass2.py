@@ -237,6 +237,14 @@ def _contexts_jit(objects, com, partial, robot_params, reach):
     return jax.vmap(sh.make_shaping_context, in_axes=(0, 0, 0, None, None))(objects, com, partial, robot_params, reach)
 
 
+@jax.jit
+def _where_executed(executed, new, old):
+    """Pass 2's outcome where a plan was executed, pass 1's elsewhere, leaf by leaf in one program (op by op,
+    each leaf's ``where`` was an eager program compiled again in every process)."""
+    return jax.tree.map(lambda a, b: jnp.where(executed.reshape(executed.shape + (1,) * (a.ndim - 1)), a, b),
+                        new, old)
+
+
 def pass2(
     mjx_model: mjx.Model,
     robot,
@@ -302,10 +310,7 @@ def pass2(
     final, outcome, path, steps_run = _pass2_jit(mjx_model, *args, robot=robot, tables=tables, config=config,
                                                  controller=rollout.placed_like_model(_strong(controller), mjx_model),
                                                  warp=warp)
-    outcome = jax.tree.map(
-        lambda new, old: jnp.where(executed.reshape(executed.shape + (1,) * (new.ndim - 1)), new, old), outcome,
-        p1.outcome,
-    )
+    outcome = _where_executed(executed, outcome, p1.outcome)
     return Pass2Result(
         outcome=outcome,
         executed=executed,

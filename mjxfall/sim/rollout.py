@@ -63,6 +63,7 @@ joints kept locked (the No Action strategy), reusing pass 1's compiled scan.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Callable, Optional
 
@@ -700,17 +701,26 @@ def _batch_size(pushes: Push) -> int:
 
 
 def _initial_batch(m: mjx.Model, robot, batch: int, n_objects: int, config: RolloutConfig) -> _Carry:
-    one = _initial_carry_jit(m, robot, n_objects, config)
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), one)
+    return _broadcast_jit(_initial_carry_jit(m, robot, n_objects, config), batch)
 
 
 _initial_carry_jit = jax.jit(_initial_carry, static_argnames=("robot", "n_objects"))
 
 
+@functools.partial(jax.jit, static_argnums=1)
+def _broadcast_jit(tree, batch: int):
+    """Every leaf of ``tree`` broadcast to a leading ``batch`` axis, in one program: leaf by leaf, each of the
+    carry's ~80 leaves was an eager program of its own, compiled again in every process."""
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), tree)
+
+
+# The pass's outcomes in one program (op by op under vmap, a few dozen eager programs per process).
+_finish_outcomes_jit = jax.jit(jax.vmap(outcomes.finish_outcome))
+
+
 def _result(final: _Carry, path, config: RolloutConfig, steps_run) -> Pass1Result:
     ctl = final.ctl
-    outcome = jax.vmap(outcomes.finish_outcome)(final.mon, final.com_at_control, ctl.control_triggered,
-                                                ctl.fall_triggered)
+    outcome = _finish_outcomes_jit(final.mon, final.com_at_control, ctl.control_triggered, ctl.fall_triggered)
     return Pass1Result(
         fall_triggered=ctl.fall_triggered,
         fall_time=ctl.fall_time,
