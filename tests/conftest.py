@@ -148,17 +148,6 @@ def pytest_runtest_setup(item):
     _CURRENT_TEST["id"] = item.nodeid
 
 
-if os.environ.get("MJXFALL_COMPILE_LOG"):
-    import jax.monitoring
+from mjxfall.sweep.devices import log_compiles_from_env  # noqa: E402
 
-    _STAGES = {"jaxpr_trace_duration": "trace", "jaxpr_to_mlir_module_duration": "lower",
-               "backend_compile_duration": "compile", "cache_retrieval_time_sec": "cache load",
-               "compile_time_saved_sec": "compile saved by the cache"}
-
-    def _log_compile(event: str, seconds: float, **kwargs) -> None:
-        stage = _STAGES.get(event.rsplit("/", 1)[-1])
-        if stage:
-            with open(os.environ["MJXFALL_COMPILE_LOG"], "a") as log:
-                log.write(f"{_CURRENT_TEST['id']}\t{seconds:.3f}\t{stage}\t{kwargs.get('fun_name', '')}\n")
-
-    jax.monitoring.register_event_duration_secs_listener(_log_compile)
+log_compiles_from_env(lambda: _CURRENT_TEST["id"])

@@ -123,3 +123,30 @@ def test_compilation_cache_is_on_in_the_user_cache_folder(tmp_path):
     target = tmp_path / "xdg" / "mjxfall" / "jax"
     assert done.stdout.strip() == str(target)
     assert any(target.iterdir())
+
+
+def test_the_compile_log_has_a_line_per_stage_of_each_program(tmp_path):
+    """``$MJXFALL_COMPILE_LOG`` (what ``mjxfall sweep`` and the test suite write): label, seconds, stage, name."""
+    script = textwrap.dedent(
+        """
+        import jax, jax.numpy as jnp
+        from mjxfall.sweep import devices
+        assert devices.log_compiles_from_env(lambda: "probe") is not None
+        devices.log_compiles_from_env(lambda: "probe")  # twice: still one line per event
+
+        def scaled_cosine(x):
+            return jnp.cos(x) * 3.25 + 0.5
+
+        jax.jit(scaled_cosine)(jnp.arange(7.0)).block_until_ready()
+        """
+    )
+    log = tmp_path / "compile.tsv"
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}  # compiled, not loaded
+    env.update({devices.COMPILE_LOG_ENV: str(log), "JAX_PLATFORMS": "cpu"})
+    done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    rows = [line.split("\t") for line in log.read_text().splitlines()]
+    mine = [(label, stage) for label, seconds, stage, name in rows if "scaled_cosine" in name]
+    assert sorted(mine) == [("probe", "compile"), ("probe", "lower"), ("probe", "trace")]
+    assert all(float(seconds) >= 0 or stage.startswith("compile saved") for _, seconds, stage, _ in rows)

@@ -190,7 +190,48 @@ def enable_compilation_cache(path: Optional[os.PathLike] = None) -> Optional[pat
     return target
 
 
+COMPILE_LOG_ENV = "MJXFALL_COMPILE_LOG"
+"""A file path: every trace, lowering, XLA compile and cache load of the process appended to it, a line each."""
+
+_COMPILE_STAGES = {"jaxpr_trace_duration": "trace", "jaxpr_to_mlir_module_duration": "lower",
+                   "backend_compile_duration": "compile", "cache_retrieval_time_sec": "cache load",
+                   "compile_time_saved_sec": "compile saved by the cache"}
+_COMPILE_LOGS: set = set()
+
+
+def log_compiles(path: os.PathLike, label: Callable[[], str] = lambda: "") -> None:
+    """Append one tab-separated line per trace, lowering, XLA compile and cache load to ``path``:
+    ``label()`` (what the process is doing: a test's id, ``sweep``), seconds, the stage, the function's name.
+
+    This is how a start-up's seconds are found by program (``jax.monitoring``'s events); a process that
+    calls it twice for one path logs once.
+    """
+    import jax.monitoring
+
+    key = str(path)
+    if key in _COMPILE_LOGS:
+        return
+    _COMPILE_LOGS.add(key)
+
+    def write(event: str, seconds: float, **kwargs) -> None:
+        stage = _COMPILE_STAGES.get(event.rsplit("/", 1)[-1])
+        if stage:
+            with open(key, "a") as log:
+                log.write(f"{label()}\t{seconds:.3f}\t{stage}\t{kwargs.get('fun_name', '')}\n")
+
+    jax.monitoring.register_event_duration_secs_listener(write)
+
+
+def log_compiles_from_env(label: Callable[[], str] = lambda: "") -> Optional[str]:
+    """:func:`log_compiles` to ``$MJXFALL_COMPILE_LOG`` where it is set; returns the path or None."""
+    path = os.environ.get(COMPILE_LOG_ENV)
+    if path:
+        log_compiles(path, label)
+    return path or None
+
+
 __all__ = [
+    "COMPILE_LOG_ENV",
     "auto_chunk_size",
     "batch_sharding",
     "bytes_per_env",
@@ -200,5 +241,7 @@ __all__ = [
     "device_memory_bytes",
     "enable_compilation_cache",
     "local_devices",
+    "log_compiles",
+    "log_compiles_from_env",
     "shard_batch",
 ]

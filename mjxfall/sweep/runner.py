@@ -36,7 +36,7 @@ from mjxfall.kernels.push import plan_push
 from mjxfall.sim import executables, program_memory
 from mjxfall.sim.outcomes import STATUS_LABELS
 from mjxfall.sweep.config import WALK, ConfigError, ResolvedSweep, model_spec_path
-from mjxfall.sweep.devices import enable_compilation_cache, rollout_slots, shard_batch
+from mjxfall.sweep.devices import enable_compilation_cache, log_compiles_from_env, rollout_slots, shard_batch
 from mjxfall.sweep.grid import Shard, first_push_id, push_grid
 from mjxfall.sweep.plan_tier import STRATEGY_LABELS as LABELS
 from mjxfall.sweep.plan_tier import plan_tier_columns, planner_columns
@@ -52,8 +52,10 @@ LAST_TIMING: dict = {}
 
 
 def enable_compile_cache(path: Optional[str] = None) -> Optional[str]:
-    """JAX's persistent compilation cache, on (``mjxfall.sweep.devices.enable_compilation_cache``), and the
-    MJX passes' executables kept in its ``executables`` folder (``mjxfall.sim.executables``)."""
+    """JAX's persistent compilation cache, on (``mjxfall.sweep.devices.enable_compilation_cache``), the
+    MJX passes' executables kept in its ``executables`` folder (``mjxfall.sim.executables``), and, where
+    ``$MJXFALL_COMPILE_LOG`` names a file, a line there per trace, lowering, compile and cache load."""
+    log_compiles_from_env(lambda: "sweep")
     target = enable_compilation_cache(path)
     if target is not None and executables.folder() is None and os.environ.get(EXECUTABLES_ENV, "1") != "0":
         executables.enable(target / EXECUTABLES_FOLDER)
