@@ -108,6 +108,7 @@ class NumpyConfig:
     inclination_limit: np.ndarray
     collinear_tolerance: np.ndarray
     control_time_limit: np.ndarray
+    score_margins: np.ndarray
     dt: float
     n_steps: int
     control_stride: int
@@ -127,7 +128,7 @@ def numpy_robot(robot, dtype=np.float64) -> NumpyRobot:
 def numpy_config(config, dtype=np.float64) -> NumpyConfig:
     """Convert a ``PlannerConfig`` pytree to NumPy (static fields kept as Python numbers)."""
     traced = ["step_radii", "step_angles", "w1", "reach_factor", "fall_margin", "inclination_limit",
-              "collinear_tolerance", "control_time_limit"]
+              "collinear_tolerance", "control_time_limit", "score_margins"]
     values = {n: np.asarray(getattr(config, n), dtype=dtype) for n in traced}
     return NumpyConfig(
         **values,
@@ -516,6 +517,17 @@ def score_direction(theta, regions, w1):
     return w1 * s1 + (1 - w1) * s2
 
 
+def score_within(theta, margin, regions, w1, n_samples=9):
+    """The worst score within +-margin of theta (scoring.worst_score_within): sampled, and above 1 wherever the
+    cone does not lie inside one safe region."""
+    samples = [theta - margin + 2.0 * margin * k / (n_samples - 1) for k in range(n_samples)]
+    worst = max(score_direction(t, regions, w1) for t in samples)
+    if not regions or any(width >= TWO_PI - ANGLE_EPS for _, width in regions):
+        return worst
+    contained = any((theta - margin - start) % TWO_PI + 2.0 * margin <= width for start, width in regions)
+    return worst if contained else max(worst, float(np.nextafter(1.0, 2.0)))
+
+
 def nearest_safe_bisector(theta, regions):
     if not regions:
         return float(wrap_angle(theta))
@@ -633,7 +645,9 @@ def plan_fall(com_pos, com_vel, centers, yaws, contact, objects, steady, robot, 
         time[i] = float(sw) + float(fall.time)
         falls[i] = fall.falls
         caught[i] = fall.recovered
-        raw = score_direction(direction[i], regions, w1)
+        kind = 0 if strategy[i] == 0 else (2 if strategy[i] >= STEP_LEFT else 1)
+        cone = score_within(direction[i], float(config.score_margins[kind]), regions, w1)
+        raw = cone if cone <= 1.0 else 1.0 + score_direction(direction[i], regions, w1)
         # A caught fall (the capture point back inside the polygon) scores 0; one not yet landed is scored.
         s = 0.0 if fall.recovered and math.isfinite(raw) else raw
         score[i] = s if ok else math.inf
@@ -641,16 +655,20 @@ def plan_fall(com_pos, com_vel, centers, yaws, contact, objects, steady, robot, 
     unavoidable = not regions
     lifts = score[1:3]
     best_lift = 1 + int(np.argmin(lifts))
+    bound = 1.0 if score.min() <= 1.0 else 2.0  # safe over the cone; where none is, the own score <= 1
     if unavoidable:
         chosen = 0
-    elif steady and score[0] <= 1.0:
+    elif steady and score[0] <= bound:
         chosen = 0
-    elif steady and score[best_lift] <= 1.0:
+    elif steady and score[best_lift] <= bound:
         chosen = best_lift
     else:
         chosen = int(np.argmin(score))
     predicted = float(direction[chosen])
-    partial = bool(score[chosen] > 1.0 and not unavoidable)
+    # Shaping only where the predicted direction itself is unsafe (its score without the error cone).
+    centre = score_direction(predicted, regions, w1) if valid[chosen] else math.inf
+    centre = 0.0 if caught[chosen] and math.isfinite(centre) else centre
+    partial = bool(centre > 1.0 and not unavoidable)
     desired = nearest_safe_bisector(predicted, regions) if partial else predicted
     is_step = strategy[chosen] >= STEP_LEFT
     return dict(

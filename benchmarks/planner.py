@@ -544,6 +544,8 @@ def main(argv=None) -> int:
     parser.add_argument("--pallas-shape", default=None, metavar="LANESxWARPS",
                         help="lanes and warps per program of the Pallas kernel for this run (default: "
                              "mjxfall.kernels.pendulum_pallas.BLOCK x NUM_WARPS, 128x4)")
+    parser.add_argument("--score-margins-deg", type=float, nargs=3, default=None, metavar=("NA", "LIFT", "STEP"),
+                        help="the candidates' error cones, deg (default: the scene's [planner] or PLANNER_DEFAULTS)")
     parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/planner-<platform>.json)")
     parser.add_argument("--compile-probe", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--call-batch", type=int, default=1024, help=argparse.SUPPRESS)
@@ -562,6 +564,8 @@ def main(argv=None) -> int:
     load_start = os.getloadavg()
     machine = machine_info()
     objects, robot, config = load_scene_toml(args.scene)
+    if args.score_margins_deg is not None:
+        config = config.replace(score_margins=jnp.deg2rad(jnp.asarray(args.score_margins_deg, jnp.float32)))
     n_total = max(max(args.batch), args.numpy_pushes, args.profile_batch)
     pushes = make_pushes(n_total, args.seed)
 
@@ -610,6 +614,7 @@ def main(argv=None) -> int:
         config=dict(n_candidates=config.n_candidates, dt=config.dt, n_steps=config.n_steps,
                     scene=str(args.scene), objects=objects.tolist(), seed=args.seed,
                     materialize=pendulum_kernel._materialize_enabled(),
+                    score_margins_deg=np.rad2deg(np.asarray(config.score_margins)).round(6).tolist(),
                     pallas_shape=f"{pendulum_pallas.BLOCK}x{pendulum_pallas.NUM_WARPS}",
                     pushes="direction U(-pi, pi), force U(100, 900) N, duration {50, 100, 200} ms, height 0.65 m"),
         kernel_pendulum_steps_per_push=(6 + 2 * config.step_radii.shape[0] * config.step_angles.shape[0]) * config.n_steps,

@@ -130,12 +130,14 @@ COLUMNS: tuple[Column, ...] = tuple(
         Column("step_target_y_m", _F64, "m", "chosen step target (sole centre) y, world frame; NaN unless a step"),
         Column("predicted_direction_deg", _F64, "deg", "planner's predicted fall direction of the chosen candidate"),
         Column("predicted_time_s", _F64, "s", "planner's predicted touchdown time"),
-        Column("predicted_score", _F64, "", "score of the chosen candidate (<= 1 is safe; inf: no safe region)"),
-        Column("predicted_safe", _B, "", "the chosen candidate's score is <= 1"),
+        Column("predicted_score", _F64, "", "score of the chosen candidate (<= 1: safe over its error cone; "
+               "above: 1 + its direction's own score; inf: no safe region)"),
+        Column("predicted_safe", _B, "", "the chosen candidate's score is <= 1 (safe over its error cone)"),
         Column("na_direction_deg", _F64, "deg", "predicted fall direction under No Action"),
         Column("na_score", _F64, "", "score of No Action"),
         Column("na_predicted_safe", _B, "", "No Action's score is <= 1"),
-        Column("partial_shaping", _B, "", "chosen candidate unsafe but a safe region exists: partial inertia shaping"),
+        Column("partial_shaping", _B, "", "the chosen candidate's predicted direction unsafe but a safe region "
+               "exists: partial inertia shaping"),
         Column("desired_direction_deg", _F64, "deg", "direction inertia shaping steers towards"),
         Column("step_refined", _B, "", "the chosen step's target was refined off the grid (planner refine_steps)"),
         Column("candidate_direction_deg", pa.list_(_F32), "deg", "every candidate's predicted fall direction"),

@@ -83,11 +83,14 @@ def chosen_candidate(score, steady, unavoidable):
 
     Candidate 0 is No Action, 1 and 2 the lifts, the rest steps: No Action when
     the fall is unavoidable or steady and already safe; else the best safe lift
-    of a steady fall; else the lowest score.
+    of a steady fall; else the lowest score. Safe is <= 1 (over the error cone)
+    where some candidate scores that; where none does, the scores are 1 + the
+    directions' own, and safe is <= 2 (``planner.candidate_scores``).
     """
     score = np.asarray(score)
-    if unavoidable or (steady and score[0] <= 1):
+    bound = 1.0 if score.min() <= 1 else 2.0
+    if unavoidable or (steady and score[0] <= bound):
         return 0
-    if steady and score[1:3].min() <= 1:
+    if steady and score[1:3].min() <= bound:
         return 1 + int(np.argmin(score[1:3]))
     return int(np.argmin(score))

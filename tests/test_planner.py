@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 
 from mjxfall.kernels.angles import wrap_angle
+from mjxfall.kernels.geometry import safe_fall_regions
 from mjxfall.kernels.pendulum import predict_fall
-from mjxfall.kernels.planner import default_planner_config, plan_fall, state_at
+from mjxfall.kernels.planner import CONE_SAFE, DIRECTION_SAFE, default_planner_config, plan_fall, state_at
 from mjxfall.kernels.push import Push, plan_push, to_control_trigger
 from mjxfall.kernels.robot_params import LEFT, RIGHT
+from mjxfall.kernels.scoring import score_directions, worst_score_within
 from mjxfall.kernels.strategies import Strategy
 from mjxfall.kernels.support import nearest_boundary_point, support_polygon, capture_point
 from mjxfall.robot import asimo_like_params
@@ -90,8 +92,10 @@ def test_unsafe_default_and_safe_lift_gives_that_lift(mild):
     origin = np.asarray(trig.state.com_pos[:2])
     na, ll, lr = (deg(d) for d in free.candidates.direction[:3])
     assert abs(wrap_angle(np.deg2rad(ll - na))) > np.deg2rad(30) and abs(wrap_angle(np.deg2rad(lr - na))) > np.deg2rad(30)
-    # Block the default fall and the left lift's fall; the right lift stays safe.
-    plan = host(_plan(trig.state, objects_at(origin, [(na, 1.2, 0.2), (ll, 1.2, 0.2)]), trig.steady))
+    # Block the default fall and the left lift's fall; the right lift stays safe, its 15 deg error cone too (the
+    # object blocking No Action sits 10 deg towards the left lift).
+    towards_ll = 10.0 * np.sign(ll - na)
+    plan = host(_plan(trig.state, objects_at(origin, [(na + towards_ll, 1.2, 0.2), (ll, 1.2, 0.2)]), trig.steady))
     assert plan.candidates.score[0] > 1 and plan.candidates.score[1] > 1 and plan.candidates.score[2] <= 1
     assert int(plan.strategy) == Strategy.LIFT_RIGHT and int(plan.chosen) == 2
     assert not bool(plan.partial_shaping)
@@ -102,13 +106,42 @@ def test_unsteady_fall_considers_steps_before_lifts(mild):
     trig, free = mild
     origin = np.asarray(trig.state.com_pos[:2])
     na, ll, lr = (deg(d) for d in free.candidates.direction[:3])
-    objects = objects_at(origin, [(na, 1.2, 0.2), (ll, 1.2, 0.2)])
+    objects = objects_at(origin, [(na + 10.0 * np.sign(ll - na), 1.2, 0.2), (ll, 1.2, 0.2)])
     steady = host(_plan(trig.state, objects, True))
     unsteady = host(_plan(trig.state, objects, False))
     assert int(steady.strategy) == Strategy.LIFT_RIGHT
     # Unsteady: the lowest score over all candidates, steps included.
     assert int(unsteady.chosen) == int(np.argmin(unsteady.candidates.score))
     assert unsteady.candidates.score[unsteady.chosen] <= steady.candidates.score[2]
+
+
+def test_a_prediction_within_its_error_cone_of_an_object_is_not_safe(mild):
+    """An object whose blocked arc ends 5 deg from No Action's predicted direction: that direction scores <= 1, but
+    No Action's 10 deg error cone reaches the object, so No Action is not safe (> 1) and the planner acts. Every
+    candidate that is not caught scores the worst direction within its kind's cone (``worst_score_within``) where
+    that is safe, and 1 + its own direction's score where it is not."""
+    trig, free = mild
+    origin = np.asarray(trig.state.com_pos[:2])
+    na = deg(free.candidates.direction[0])
+    probe = objects_at(origin, [(na + 90.0, 1.2, 0.2)])
+    relative = probe.at[:, :2].add(-trig.state.com_pos[:2])
+    regions = safe_fall_regions(relative, ROBOT.robot_radius, ROBOT.height, CONFIG.reach_factor)
+    half_blocked = deg(np.pi - float(regions.width[np.argmax(regions.valid)]) / 2)
+    objects = objects_at(origin, [(na + half_blocked + 5.0, 1.2, 0.2)])
+    plan = host(_plan(trig.state, objects, trig.steady))
+    c = plan.candidates
+    own = float(score_directions(jnp.float32(c.direction[0]), plan.regions))
+    assert own <= 1.0 < c.score[0]
+    assert int(plan.strategy) != Strategy.NO_ACTION
+    margins = np.asarray(CONFIG.score_margins)[np.where(c.strategy == 0, 0, np.where(c.strategy >= 3, 2, 1))]
+    cone = np.asarray(worst_score_within(jnp.asarray(c.direction), jnp.asarray(margins), plan.regions, CONFIG.w1))
+    own_scores = np.asarray(score_directions(jnp.asarray(c.direction), plan.regions, CONFIG.w1))
+    want = np.where(cone <= 1.0, cone, 1.0 + own_scores)
+    scored = c.valid & ~c.caught
+    assert scored.sum() >= 3 and (cone[scored] <= 1.0).any() and (cone[scored] > 1.0).any()
+    np.testing.assert_allclose(c.score[scored], want[scored], rtol=1e-6)
+    assert not bool(plan.partial_shaping) or float(score_directions(jnp.float32(plan.predicted_direction),
+                                                                    plan.regions)) > 1.0
 
 
 def test_only_a_step_safe_gives_that_step(hard):
@@ -125,11 +158,12 @@ def test_only_a_step_safe_gives_that_step(hard):
     objects = objects_at(origin, [(na, 1.1, 0.25)])
     plan = host(_plan_with_robot(trig.state, objects, trig.steady, fast))
     pc = plan.candidates
-    assert np.all(pc.score[:3] > 1)
-    safe_steps = np.flatnonzero(pc.valid & (pc.score <= 1) & (np.arange(len(pc.score)) >= 3))
+    # Safe by the predicted direction (no step's 30 deg cone fits past the object, so none is safe over its cone).
+    assert np.all(pc.score[:3] > DIRECTION_SAFE)
+    safe_steps = np.flatnonzero(pc.valid & (pc.score <= DIRECTION_SAFE) & (np.arange(len(pc.score)) >= 3))
     assert len(safe_steps) > 0
     assert int(plan.strategy) in (Strategy.STEP_LEFT, Strategy.STEP_RIGHT)
-    assert int(plan.chosen) == int(np.argmin(pc.score)) and float(plan.predicted_score) <= 1
+    assert int(plan.chosen) == int(np.argmin(pc.score)) and float(plan.predicted_score) <= DIRECTION_SAFE
     np.testing.assert_allclose(plan.step_target, pc.target[plan.chosen])
 
 
@@ -185,15 +219,22 @@ def test_decision_rules_hold_on_random_pushes(random_batch):
     _, _, out = random_batch
     plan, trig = out.plan, out.trigger
     score = plan.candidates.score
+    centre_scores = np.asarray(jax.jit(jax.vmap(score_directions))(plan.predicted_direction, plan.regions))
+    seen = {"cone safe": 0, "none cone safe, own safe": 0}
     for i in np.flatnonzero(trig.falls):
         if plan.unavoidable[i]:
             assert plan.chosen[i] == 0 and plan.strategy[i] == Strategy.NO_ACTION
             continue
         want = chosen_candidate(score[i], trig.steady[i], False)
+        seen["cone safe"] += int(score[i].min() <= 1)
+        seen["none cone safe, own safe"] += int(1 < score[i, want] <= 2)
         assert plan.chosen[i] == want
         assert plan.candidates.valid[i, plan.chosen[i]]
         assert plan.candidates.complete[i, plan.chosen[i]]  # an incomplete step is never chosen
-        assert plan.partial_shaping[i] == (score[i, want] > 1)
+        # Shaping where the chosen prediction itself is unsafe (its score without the error cone, 0 if caught).
+        centre = 0.0 if plan.candidates.caught[i, want] else centre_scores[i]
+        assert plan.partial_shaping[i] == (centre > 1)
+    assert min(seen.values()) > 0, seen  # both branches of the rule occurred
 
 
 def test_mirrored_scene_and_push_give_the_mirrored_plan(random_batch):
@@ -403,7 +444,8 @@ def test_a_fall_still_going_at_the_horizon_is_not_scored_as_caught(hard):
     relative[:, :2] -= np.asarray(trig.state.com_pos[:2])
     regions = safe_fall_regions(jnp.asarray(relative), ROBOT.robot_radius, ROBOT.height, short.reach_factor)
     raw = np.asarray(score_directions(jnp.asarray(c.direction), regions, short.w1))
-    np.testing.assert_allclose(c.score[going], raw[going], atol=1e-5)
+    assert (c.score[going] > CONE_SAFE).all()  # falling into the objects' arcs: not safe over the cone either
+    np.testing.assert_allclose(c.score[going], CONE_SAFE + raw[going], atol=1e-5)
     assert (c.score[going] > 0.0).any()
 
 

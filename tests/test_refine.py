@@ -8,7 +8,7 @@ import pytest
 
 from mjxfall.kernels.angles import wrap_angle
 from mjxfall.kernels.geometry import safe_fall_regions
-from mjxfall.kernels.planner import (make_planner_config, plan_fall, refine_desired_direction,
+from mjxfall.kernels.planner import (DIRECTION_SAFE, make_planner_config, plan_fall, refine_desired_direction,
                                      stance_tipping, step_prediction)
 from mjxfall.kernels.push import Push, to_control_trigger
 from mjxfall.kernels.robot_params import LEFT, RIGHT
@@ -134,10 +134,11 @@ def gaps():
 
 def test_refinement_finds_safe_steps_in_gaps_the_grid_misses(gaps):
     n, which, _, grid, refined = gaps
-    # The grid has no safe candidate in any of these scenes...
-    assert np.all(grid.predicted_score[:n] > 1.0)
+    # The grid has no candidate whose predicted direction is safe in any of these scenes (a step's 30 deg error
+    # cone is wider than the gaps: "safe" here is the direction's own, DIRECTION_SAFE)...
+    assert np.all(grid.predicted_score[:n] > DIRECTION_SAFE)
     # ...and refinement steps into the gap in most of them, on the tuned push and on the held-out one.
-    safe = refined.predicted_score[:n] <= 1.0
+    safe = refined.predicted_score[:n] <= DIRECTION_SAFE
     for k in range(len(PUSHES)):
         assert safe[which == k].mean() >= 0.75, (k, refined.predicted_score[:n][which == k])
     assert np.all(refined.refined[:n][safe])

@@ -201,3 +201,58 @@ def test_unsafe_depth_is_the_distance_to_the_nearest_safe_direction(scenes, scor
         dense = np.min(np.abs(reference.wrap(theta[:, None] - safe[None, :])), axis=1)
         np.testing.assert_allclose(depth[k], dense, atol=spacing + 1e-5)
         assert (depth[k][own[k] <= 1.0] == 0.0).all() and (depth[k][own[k] > 1.0 + 1e-4] > 0.0).all()
+
+
+def test_the_worst_score_within_a_margin_is_the_dense_cones_worst(scenes, scores):
+    """``worst_score_within`` against brute force: the maximum of the 10k-direction scores within +-margin of each of
+    64 random directions (margins 0-30 deg) of each random scene. Safe (<= 1) exactly where every direction of the
+    cone is; where the cone lies inside one region the value is the dense maximum (its ends, which are sampled);
+    elsewhere above 1 and never above the dense maximum. Cones with an end within 1e-3 rad of a region edge are left
+    out (there the dense grid itself cannot tell)."""
+    from mjxfall.kernels.scoring import worst_score_within
+
+    rng = np.random.default_rng(11)
+    theta = rng.uniform(-np.pi, np.pi, 64).astype(np.float32)
+    margin = np.deg2rad(rng.uniform(0.0, 30.0, 64)).astype(np.float32)
+    margin[:4] = 0.0
+    worst = np.asarray(jax.jit(jax.vmap(lambda o: worst_score_within(theta, margin, _regions(o))))(jnp.asarray(scenes)))
+    ends = np.asarray(scores_batched(jnp.asarray(scenes), jnp.asarray(np.concatenate([theta - margin, theta + margin]))))
+    centre = np.asarray(scores_batched(jnp.asarray(scenes), jnp.asarray(theta)))
+    in_cone = np.abs(reference.wrap(THETA[None, :] - theta[:, None])) <= margin[:, None]  # (64, 10k)
+    seen = {"safe": 0, "unsafe": 0}
+    for k, scene in enumerate(scenes):
+        np.testing.assert_array_equal(worst[k][:4], centre[k][:4])  # margin 0: the direction's own score
+        regions = reference.safe_regions(scene, ROBOT_RADIUS, ROBOT_HEIGHT)
+        if not regions:
+            assert np.isinf(worst[k]).all()
+            continue
+        dense = np.maximum(np.where(in_cone, scores[k][None, :], -np.inf).max(axis=1),
+                           np.maximum(ends[k, :64], ends[k, 64:]))
+        clear = ~(_near_edge(theta - margin, regions, 1e-3) | _near_edge(theta + margin, regions, 1e-3))
+        narrowest = min(w for _, w in regions)
+        tol = 1e-4 + (TWO_PI / len(THETA)) / narrowest
+        safe = clear & (dense <= 1.0)
+        np.testing.assert_array_equal(worst[k][clear] <= 1.0, dense[clear] <= 1.0)
+        np.testing.assert_allclose(worst[k][safe], dense[safe], atol=tol)
+        np.testing.assert_array_less(worst[k][clear & ~safe], dense[clear & ~safe] + tol)
+        seen["safe"] += int(safe.sum())
+        seen["unsafe"] += int((clear & ~safe).sum())
+    assert seen["safe"] > 0 and seen["unsafe"] > 0
+
+
+def test_a_cone_across_a_blocked_arc_narrower_than_its_samples_is_unsafe():
+    """Two safe regions 2 deg apart; a +-20 deg cone (samples 5 deg apart) whose samples all fall in them: every
+    sample scores <= 1, and the cone is still unsafe (> 1), since a direction between two samples is blocked."""
+    from mjxfall.kernels.geometry import SafeRegions
+    from mjxfall.kernels.scoring import worst_score_on_arc, worst_score_within
+
+    d = np.deg2rad
+    regions = SafeRegions(start=jnp.asarray([d(0.0), d(3.0), 0.0], jnp.float32),
+                          width=jnp.asarray([d(1.0), d(180.0), 0.0], jnp.float32),
+                          valid=jnp.asarray([True, True, False]))
+    theta, margin = jnp.float32(d(20.5)), jnp.float32(d(20.0))  # samples at 0.5, 5.5, ..., 40.5 deg
+    assert float(worst_score_on_arc(theta - margin, theta + margin, regions, n_samples=9)) <= 1.0
+    assert float(worst_score_within(theta, margin, regions)) > 1.0
+    inside = jnp.float32(d(60.0))  # a cone well inside the wide region: safe, and its worst is an end's score
+    np.testing.assert_allclose(float(worst_score_within(inside, margin, regions)),
+                               float(mjxfall.score_directions(inside - margin, regions)), rtol=1e-6)

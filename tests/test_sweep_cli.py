@@ -235,6 +235,9 @@ BAD = {
         "durations_s = [0.1]", "durations_s = [0.1]\nwalk_speeds_mps = [0.1, 0.2]"),
         "controller.pre_fall_params.step_length: set either it or grid.walk_speeds_mps"),
     "bad_pendulum_kernel": (PLAN_TOML + '\n[planner]\npendulum = "triton"\n', "planner.pendulum"),
+    "score_margins_two": (PLAN_TOML + '\n[planner]\nscore_margins_deg = [10, 15]\n', "planner.score_margins_deg"),
+    "score_margin_too_wide": (PLAN_TOML + '\n[planner]\nscore_margins_deg = [10, 15, 90]\n',
+                              "planner.score_margins_deg[2]"),
     "bad_walk_value": (WALK_TOML.replace("n_steps = 4", "n_steps = 4, single_support_s = -0.6"),
                        "controller.pre_fall: model 'asimo_like': walk: single_support_s must be a positive number"),
 }

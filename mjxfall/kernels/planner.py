@@ -26,7 +26,7 @@ from mjxfall.kernels.pendulum_pallas import predict_fall_end
 from mjxfall.kernels.robot_params import LEFT, RIGHT, RobotParams
 from mjxfall.kernels.refine import projected_descent
 from mjxfall.kernels.scoring import (bisector_surrogate, clip_to_region, nearest_region, nearest_safe_bisector,
-                                     score_directions)
+                                     score_directions, worst_score_within)
 from mjxfall.kernels.strategies import (Strategy, allowable_step, project_allowable, step_targets, step_time,
                                         swing_leg_jacobian)
 from mjxfall.kernels.support import support_polygon
@@ -53,6 +53,9 @@ class PlannerConfig:
         is ``refine.STEP_DECAY`` of the one before).
       shaping_turn_weight: refinement of the partial-shaping direction: the
         price of turning the fall, in score per (turn / pi)^2.
+      score_margins: (3,) rad, the error cone of a prediction by kind [No
+        Action, lifts, steps]: a candidate scores the worst direction within
+        this much of its predicted one (``candidate_scores``).
       dt: pendulum time step, s (static).
       n_steps: pendulum steps per phase; horizon = dt * n_steps (static).
       control_stride: pendulum steps per control period (static).
@@ -81,6 +84,7 @@ class PlannerConfig:
     control_time_limit: jax.Array
     refine_step_size: jax.Array
     shaping_turn_weight: jax.Array
+    score_margins: jax.Array
     dt: float = _struct.static_field(default=0.02)
     n_steps: int = _struct.static_field(default=75)
     control_stride: int = _struct.static_field(default=1)
@@ -112,6 +116,7 @@ PLANNER_DEFAULTS = dict(
     refine_step_size=0.06,
     refine_shaping_steps=0,
     shaping_turn_weight=0.5,
+    score_margins_deg=(10.0, 15.0, 30.0),
     pendulum="auto",
 )
 
@@ -139,6 +144,7 @@ def make_planner_config(**values) -> PlannerConfig:
         control_time_limit=f32(v["control_time_limit"]),
         refine_step_size=f32(v["refine_step_size"]),
         shaping_turn_weight=f32(v["shaping_turn_weight"]),
+        score_margins=f32(jnp.deg2rad(jnp.asarray(v["score_margins_deg"], jnp.float32))),
         dt=float(v["dt"]),
         n_steps=int(round(v["horizon"] / v["dt"])),
         control_stride=max(1, int(round(v["control_period"] / v["dt"]))),
@@ -212,12 +218,14 @@ class Plan:
     Attributes:
       strategy: int32 ``Strategy``. chosen: int32 index into the candidates.
       step_target: (2,) m, NaN unless a step is chosen.
-      predicted_direction: rad. predicted_time: s. predicted_score: scalar.
+      predicted_direction: rad. predicted_time: s. predicted_score: scalar,
+        the chosen candidate's score over its error cone.
       desired_direction: direction that inertia shaping steers towards, rad:
         the bisector of the safe region nearest the chosen prediction when
-        the chosen candidate is unsafe, else the prediction itself.
-      partial_shaping: bool, the chosen candidate is unsafe (score > 1)
-        but a safe region exists.
+        the predicted direction is unsafe, else the prediction itself.
+      partial_shaping: bool, the chosen candidate's predicted direction
+        itself is unsafe (its score without the error cone > 1) but a safe
+        region exists.
       steady: bool, the fall was steady at the control trigger.
       unavoidable: bool, no safe fall region exists.
       refined: bool, the chosen candidate is a step whose target gradient
@@ -396,16 +404,38 @@ def landing_pendulum(pos, vel, polygon, mask, robot: RobotParams, config: Planne
     return predict_fall(pos, vel, polygon, mask, robot.touchdown_height, **kwargs)
 
 
-def candidate_scores(direction, caught, valid, regions: SafeRegions, w1):
-    """The planner's score of candidates: the fall direction's score, 0 where the fall is caught, +inf where invalid.
+#: A candidate scoring at most this is safe over its whole error cone (``candidate_scores``).
+CONE_SAFE = 1.0
+#: At most this, its predicted direction is safe (a cone that is not safe scores 1 + the direction's own score).
+DIRECTION_SAFE = 2.0
+
+
+def candidate_scores(direction, caught, valid, regions: SafeRegions, w1, margin=0.0):
+    """The planner's score of candidates: lower is safer, <= 1 safe over the whole error cone, +inf where invalid.
 
     A caught fall scores 0, not falling being the safest fall; one whose
     pendulum has merely not landed within the horizon is scored on the
-    direction it was falling in.
+    direction it was falling in. A prediction is only as good as its error
+    cone (``margin``, rad, per candidate: ``candidate_margins``), so a
+    candidate is safe (<= 1) only if every direction within it is, and it
+    then scores the worst of them (``scoring.worst_score_within``). Any
+    other scores 1 + its direction's own score: it ranks after every
+    candidate whose cone is safe, and among the rest as without cones (where
+    nothing is surely safe, the worst edge of a cone says less than the
+    prediction itself: ranking by it made the ring of posts worse, README
+    "Error cones in the score").
     """
-    raw = score_directions(direction, regions, w1)
+    own = score_directions(direction, regions, w1)
+    cone = worst_score_within(direction, margin, regions, w1)
+    raw = jnp.where(cone <= CONE_SAFE, cone, CONE_SAFE + own)
     score = jnp.where(caught & jnp.isfinite(raw), 0.0, raw)
     return jnp.where(valid, score, jnp.inf)
+
+
+def candidate_margins(strategy, config: PlannerConfig):
+    """Each candidate's error cone, rad: ``config.score_margins`` of its kind (No Action, a lift, a step)."""
+    kind = jnp.where(strategy == Strategy.NO_ACTION, 0, jnp.where(strategy >= Strategy.STEP_LEFT, 2, 1))
+    return config.score_margins[kind]
 
 
 def evaluate_candidates(state: RobotState, robot: RobotParams, config: PlannerConfig) -> Candidates:
@@ -558,7 +588,8 @@ def refine_best_step(state: RobotState, cands: Candidates, regions: SafeRegions,
     result = projected_descent(
         predict,
         surrogate=lambda p: bisector_surrogate(p["direction"], regions),
-        score=lambda p: candidate_scores(p["direction"], p["caught"], p["valid"], regions, config.w1),
+        score=lambda p: candidate_scores(p["direction"], p["caught"], p["valid"], regions, config.w1,
+                                         config.score_margins[2]),
         project=lambda t: project_allowable(t, state.sole_centers[stance], state.sole_yaws[stance], swing,
                                             robot.leg_spread, robot.min_foot_gap),
         start=jnp.nan_to_num(cands.target[best]),
@@ -619,8 +650,13 @@ def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: Pl
        lower score: an action that is not needed only adds execution error.
     3. Otherwise take the lowest score over all valid candidates, steps
        included.
-    4. If that is unsafe, set partial inertia shaping towards the bisector of
-       the safe region nearest its predicted direction.
+    4. If its predicted direction is unsafe, set partial inertia shaping
+       towards the bisector of the safe region nearest that direction.
+
+    "Safe" in 2 is safe over the candidate's error cone (``candidate_scores``).
+    Where no candidate is, 2-3 run on the directions' own scores, as a
+    planner without cones would: the cones only decide where some candidate
+    is surely safe.
 
     With ``config.refine_steps`` > 0 the best grid step is first refined off
     the grid (``refine_best_step``), and the refined step competes in 2-3 as
@@ -631,7 +667,10 @@ def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: Pl
     inside the polygon after the lift or step) scores 0: not falling is the
     safest fall. One whose pendulum has merely not landed within the
     planner's horizon is scored on the direction it was falling in: a fall
-    that is still going is not a caught one.
+    that is still going is not a caught one. Every other candidate scores
+    the worst direction within its kind's error cone (``config.score_margins``)
+    where the whole cone is safe (<= 1: safe even where the prediction is off
+    by that much), else 1 + its own direction's score.
 
     Args:
       state: the robot at the control trigger (ground frame).
@@ -647,7 +686,8 @@ def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: Pl
     relative = objects.at[:, :2].add(-state.com_pos[:2])
     regions = safe_fall_regions(relative, robot.robot_radius, robot.height, config.reach_factor)
     cands = evaluate_candidates(state, robot, config)
-    cands = cands.replace(score=candidate_scores(cands.direction, cands.caught, cands.valid, regions, config.w1))
+    cands = cands.replace(score=candidate_scores(cands.direction, cands.caught, cands.valid, regions, config.w1,
+                                                 candidate_margins(cands.strategy, config)))
     refined_row = jnp.int32(-1)
     if config.refine_steps > 0:
         cands, refined_row = refine_best_step(state, cands, regions, robot, config)
@@ -657,14 +697,24 @@ def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: Pl
     lifts = jnp.where((jnp.arange(score.shape[0]) >= 1) & (jnp.arange(score.shape[0]) < 3), score, jnp.inf)
     best_lift = jnp.argmin(lifts)
     best_any = jnp.argmin(score)
-    chosen = jnp.where(
-        steady & (score[0] <= 1.0), 0, jnp.where(steady & (lifts[best_lift] <= 1.0), best_lift, best_any)
-    )
+
+    def steady_rule(bound):
+        # A steady fall: No Action if it scores within ``bound``, else the better lift if it does.
+        return jnp.where(steady & (score[0] <= bound), 0, jnp.where(steady & (lifts[best_lift] <= bound), best_lift,
+                                                                  best_any))
+
+    # Where no candidate is safe over its error cone, every score is 1 + the direction's own (candidate_scores),
+    # and "safe" is DIRECTION_SAFE: the rule runs as it would without cones.
+    chosen = jnp.where(score[best_any] <= CONE_SAFE, steady_rule(CONE_SAFE), steady_rule(DIRECTION_SAFE))
     chosen = jnp.where(unavoidable, 0, chosen).astype(jnp.int32)
 
     predicted = cands.direction[chosen]
     chosen_score = score[chosen]
-    partial = (chosen_score > 1.0) & ~unavoidable
+    # Shaping steers the fall only where its predicted direction itself is unsafe, not where merely its error
+    # cone reaches an object: turning a fall that is predicted safe swings the arms towards what it would miss
+    # (on the paper grid, shaping the cone-unsafe No Action choices hit 7 pushes the baseline left harmless).
+    centre_score = candidate_scores(predicted, cands.caught[chosen], cands.valid[chosen], regions, config.w1)
+    partial = (centre_score > 1.0) & ~unavoidable
     aim = nearest_safe_bisector(predicted, regions)
     if config.refine_shaping_steps > 0:
         aim = refine_desired_direction(predicted, regions, config)

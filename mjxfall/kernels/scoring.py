@@ -143,6 +143,37 @@ def worst_score_on_arc(theta, target, regions: SafeRegions, w1=0.5, n_samples: i
     return jnp.max(score_directions(arc, regions, w1), axis=-1)
 
 
+def worst_score_within(theta, margin, regions: SafeRegions, w1=0.5, n_samples: int = 9):
+    """The highest score within ``margin`` of ``theta``: a prediction's score over its error cone.
+
+    A fall predicted to within +-margin is safe only if every direction in
+    that cone is: a prediction near the edge of a safe region is as likely
+    unsafe as safe. The cone is sampled at ``n_samples`` directions, and
+    its safety is decided exactly: where the cone does not lie inside one
+    safe region (a narrow blocked arc between two samples included), the
+    result is above 1. Inside one region the score is largest at the
+    cone's ends, which are sampled, so there the value is exact. With
+    ``margin`` 0 it is ``score_directions`` of ``theta``.
+
+    Args:
+      theta: directions, rad, shape S.
+      margin: half-width of the cone, rad, in [0, pi/2], broadcastable to S.
+      regions: SafeRegions of one scene.
+      w1: the score weight.
+      n_samples: directions sampled across the cone (>= 2).
+
+    Returns:
+      Scores of shape S (+inf where no region exists).
+    """
+    theta = jnp.asarray(theta, dtype=jnp.result_type(theta, regions.start))
+    margin = jnp.broadcast_to(jnp.asarray(margin, theta.dtype), theta.shape)
+    sampled = worst_score_on_arc(theta - margin, theta + margin, regions, w1, n_samples)
+    offset = mod_2pi(theta[..., None] - margin[..., None] - regions.start)
+    contained = jnp.any(regions.valid & (offset + 2.0 * margin[..., None] <= regions.width), axis=-1)
+    whole_circle = jnp.any(regions.valid & (regions.width >= TWO_PI - ANGLE_EPS))
+    leaves = ~contained & ~whole_circle
+    return jnp.where(leaves, jnp.maximum(sampled, jnp.nextafter(jnp.ones((), theta.dtype), 2)), sampled)
+
 
 def bisector_surrogate(theta, regions: SafeRegions):
     """A smooth distance from ``theta`` to the bisector b of its region: 1 - cos(theta - b).

@@ -211,6 +211,9 @@ def _default(name):
     return PLANNER_DEFAULTS[name]
 
 
+_ConeDeg = Annotated[float, Field(ge=0, le=60, allow_inf_nan=False)]
+
+
 class PlannerSettings(_Strict):
     """The ``[planner]`` table: candidate grid, score weight, triggers, time grid.
 
@@ -239,6 +242,8 @@ class PlannerSettings(_Strict):
     refine_step_size: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False)] = _default("refine_step_size")
     refine_shaping_steps: Annotated[int, Field(ge=0, le=64)] = _default("refine_shaping_steps")
     shaping_turn_weight: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = _default("shaping_turn_weight")
+    #: The error cones of No Action, lifts and steps, deg.
+    score_margins_deg: tuple[_ConeDeg, _ConeDeg, _ConeDeg] = _default("score_margins_deg")
     pendulum: Literal["auto", "scan", "pallas"] = _default("pendulum")
 
     @model_serializer(mode="wrap")
