@@ -154,18 +154,19 @@ def test_rerun_gives_identical_data(plan_dataset, plan_config, workdir):
 #: ``load_sweep(path, tier).sha256`` of the bundled sweeps (the typed config module reproduced the untyped
 #: one's JSON byte for byte; recorded again when the rest test became a displacement test, when the full
 #: controller became the default, when the ASIMO-like spec gained its single-support figures, and when
-#: benchmarks/sweep_10k.toml took the default controller): datasets resume
+#: benchmarks/sweep_10k.toml took the default controller, and when the planner gained its error cones,
+#: ``[planner] score_margins_deg``): datasets resume
 #: only while these hold, so they change only on purpose, with the config schema or the model files.
 BUNDLED_SHA256 = {
-    ("sweeps/quick.toml", None): "3628cca3ed56dec006edbedcd7c63ddf91ae9b5718bd9db0306f2a13600ad8b5",
-    ("sweeps/quick.toml", 'plan'): "9cc240eacbe1142b64f240e28ca28b45c51c469179f99c95b0974eafc91a57e5",
-    ("sweeps/quick.toml", 'oracle'): "18bdce0dea128be9be2370eb204ddc832f0d4543d8ceaba28fd87d5cd363df39",
-    ("sweeps/paper_scene.toml", None): "3ed8ee3adaed467158317c738f2fd2aa13090ec3415894cd29634a75a98d9213",
-    ("sweeps/paper_scene.toml", 'plan'): "dd177ca50ab67559332d07985ae34ecd5505cbeb5f4429b08cca244a2ce612e8",
-    ("sweeps/paper_scene.toml", 'oracle'): "595677a524cb254d8ad0065b1deac71c5395d7e76dcd1fb6692f2f4537bc85a0",
-    ("benchmarks/sweep_10k.toml", None): "ac1f71c850697e6a964956208cab70089631dcc66f7b78cec0f36d81356204ad",
-    ("benchmarks/sweep_10k.toml", 'plan'): "5ead081bf4a49634a4301ea93f9479f90309307109a1313283b649295a1d6ad8",
-    ("benchmarks/sweep_10k.toml", 'oracle'): "78390462e17d9427ec02bb101912fe0c5e0db1f64677d55cc9c4032e0fc2c1b7",
+    ("sweeps/quick.toml", None): "c151b9b16ce3644259ea0cebc03fcfe1f315114422533e4f358625d4f83901f7",
+    ("sweeps/quick.toml", 'plan'): "a2d5442db266ab6aa235911226da9ddb37879bfd5f4fc6cdde1b93dfb1c2d793",
+    ("sweeps/quick.toml", 'oracle'): "fbd95d091569ea7c9b493ef9c3ed2c791c08ea0f6f4d334a5a9c5b4b3f1ce15e",
+    ("sweeps/paper_scene.toml", None): "441e44775e53aa36e320b9763df23a32ff66e6c0283bf0f86a7f11a75564d507",
+    ("sweeps/paper_scene.toml", 'plan'): "f5011c7edb4f74c98852f3b8f32e232e6c428ffe9f02bbf7cf4716048403f4b3",
+    ("sweeps/paper_scene.toml", 'oracle'): "f0a17c115d21bc9747c0dce5d7cedb6824f23ffb1fc060a6a0565ebe3599fc2f",
+    ("benchmarks/sweep_10k.toml", None): "f9ccf6d189f87d31d0244e7e2a2b94facdeed475b9a669a5052f63d3e42d872e",
+    ("benchmarks/sweep_10k.toml", 'plan'): "cdeb418f388e3c941b259a2cc66ccbf5223450a0933985bff38945ce6d2d884e",
+    ("benchmarks/sweep_10k.toml", 'oracle'): "18325a662d54bd2fb9ffc8b0b5edfab138ac8d06ab0f42dd3d9e4462daeb45c5",
 }
 
 
