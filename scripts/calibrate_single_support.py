@@ -53,14 +53,33 @@ FELL = ("fell", "unavoidable")
 TARGET_MEDIAN_DEG, TARGET_P90_DEG = 5.0, 15.0
 
 
+def load_oracle(sweep: str, dataset: str, column: str):
+    """The sweep's resolved config and its oracle dataset's rows in push order (model 0, scene 0).
+
+    Raises SystemExit(2) after a one-line error where the dataset lacks ``column`` (not the oracle tier) or
+    holds another number of pushes than the sweep's grid.
+    """
+    config = load_sweep(sweep)
+    frame = read_dataset(dataset)
+    if column not in frame.columns:
+        print(f"error: {dataset}: not an oracle-tier dataset (no {column} column)", file=sys.stderr)
+        raise SystemExit(2)
+    frame = frame.sort_values("push_id").reset_index(drop=True)
+    pushes = len(push_grid(config, 0))
+    if len(frame) != pushes:
+        print(f"error: {dataset}: {len(frame)} rows, but {sweep} has {pushes} pushes", file=sys.stderr)
+        raise SystemExit(2)
+    return config, frame
+
+
 def latched_states(config, chunk: int):
-    """Pass 1 of the sweep's model 0, scene 0 over its whole grid: (planner states, control triggered)."""
+    """Pass 1 of the sweep's model 0, scene 0 over its whole grid: (planner states, control triggered, steady)."""
     from mjxfall.sim import rollout
 
     ctx = runner.context(config, 0, 0)
     grid = push_grid(config, 0)
     objects = runner.scene_objects(config, 0)
-    states, triggered = [], []
+    states, triggered, steady = [], [], []
     for lo in range(0, len(grid), chunk):
         hi = min(lo + chunk, len(grid))
         pushes = grid.pushes(lo, hi, chunk)
@@ -68,8 +87,9 @@ def latched_states(config, chunk: int):
         p1 = rollout.pass1(ctx.mx, ctx.robot, pushes, batch, ctx.rollout_configs[0])
         states.append(jax.tree.map(lambda a: np.asarray(a)[: hi - lo], p1.planner_state))
         triggered.append(np.asarray(p1.control_triggered)[: hi - lo])
+        steady.append(np.asarray(p1.steady)[: hi - lo])
         print(f"pass 1: {hi} of {len(grid)} pushes", flush=True)
-    return jax.tree.map(lambda *a: np.concatenate(a), *states), np.concatenate(triggered)
+    return jax.tree.map(lambda *a: np.concatenate(a), *states), np.concatenate(triggered), np.concatenate(steady)
 
 
 _directions = jax.jit(jax.vmap(lambda s, params, planner: evaluate_candidates(s, params, planner).direction,
@@ -104,16 +124,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     runner.enable_compile_cache()
 
-    config = load_sweep(args.sweep)
-    frame = read_dataset(args.dataset).sort_values("push_id")
-    if "oracle_candidate_direction_deg" not in frame.columns:
-        print(f"error: {args.dataset}: not an oracle-tier dataset (no oracle_candidate_direction_deg column)",
-              file=sys.stderr)
-        return 2
-    states, triggered = latched_states(config, config.chunk_size)
-    if len(frame) != len(triggered):
-        print(f"error: {args.dataset}: {len(frame)} rows, but {args.sweep} has {len(triggered)} pushes", file=sys.stderr)
-        return 2
+    config, frame = load_oracle(args.sweep, args.dataset, "oracle_candidate_direction_deg")
+    states, triggered, _ = latched_states(config, config.chunk_size)
     mjx_dir = np.stack(frame["oracle_candidate_direction_deg"].to_numpy())
     status = np.stack(frame["oracle_candidate_status"].to_numpy())
     valid = np.stack(frame["candidate_valid"].to_numpy())

@@ -54,36 +54,14 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mjxfall.kernels.geometry import safe_fall_regions  # noqa: E402
-from mjxfall.kernels.planner import evaluate_candidates, stance_tipping, step_landing  # noqa: E402
-from mjxfall.kernels.robot_params import LEFT, RIGHT  # noqa: E402
-from mjxfall.kernels.scoring import score_directions, worst_score_on_arc  # noqa: E402
-from mjxfall.kernels.strategies import step_targets  # noqa: E402
-from mjxfall.sim import rollout  # noqa: E402
-from mjxfall.store import read_dataset  # noqa: E402
+from mjxfall.kernels.planner import evaluate_candidates  # noqa: E402
+from mjxfall.kernels.scoring import score_directions, worst_score_within  # noqa: E402
 from mjxfall.sweep import runner  # noqa: E402
-from mjxfall.sweep.config import load_sweep  # noqa: E402
-from mjxfall.sweep.grid import push_grid  # noqa: E402
+from scripts.calibrate_single_support import latched_states, load_oracle  # noqa: E402
+from scripts.step_catch import landing_features  # noqa: E402
 
 MARGINS_DEG = (0.0, 5.0, 10.0, 15.0, 20.0, 30.0)
 CATCH_SPEEDS = (np.inf, 0.6, 0.5, 0.45, 0.4, 0.35, 0.3)
-
-
-def pass1_states(config, chunk: int):
-    """Pass 1 of model 0, scene 0 over the whole grid: (planner states, control triggered, steady)."""
-    ctx = runner.context(config, 0, 0)
-    grid = push_grid(config, 0)
-    objects = runner.scene_objects(config, 0)
-    states, triggered, steady = [], [], []
-    for lo in range(0, len(grid), chunk):
-        hi = min(lo + chunk, len(grid))
-        batch = jnp.broadcast_to(jnp.asarray(objects), (chunk,) + objects.shape)
-        p1 = rollout.pass1(ctx.mx, ctx.robot, grid.pushes(lo, hi, chunk), batch, ctx.rollout_configs[0])
-        states.append(jax.tree.map(lambda a: np.asarray(a)[: hi - lo], p1.planner_state))
-        triggered.append(np.asarray(p1.control_triggered)[: hi - lo])
-        steady.append(np.asarray(p1.steady)[: hi - lo])
-        print(f"pass 1: {hi} of {len(grid)} pushes", flush=True)
-    return (jax.tree.map(lambda *a: np.concatenate(a), *states), np.concatenate(triggered),
-            np.concatenate(steady))
 
 
 def candidate_features(state, objects, params, planner, margins):
@@ -93,20 +71,8 @@ def candidate_features(state, objects, params, planner, margins):
     relative = objects.at[:, :2].add(-state.com_pos[:2])
     regions = safe_fall_regions(relative, params.robot_radius, params.height, planner.reach_factor)
     raw = score_directions(cands.direction, regions, planner.w1)
-    worst = jax.vmap(lambda m: worst_score_on_arc(cands.direction - m, cands.direction + m, regions, planner.w1))(
-        margins)
-
-    def landing_speed(swing):
-        tip = stance_tipping(state, swing, params, planner)
-        stance = 1 - swing
-        side = jnp.where(swing == LEFT, 1.0, -1.0)
-        targets = step_targets(state.sole_centers[stance], state.sole_yaws[stance], planner.step_radii,
-                               side * planner.step_angles)
-        path = (tip.path_pos, tip.path_vel, tip.falls, tip.time)
-        land = jax.vmap(lambda t: step_landing(state, swing, t, path, params, planner))(targets)
-        return jnp.linalg.norm(land.land_vel[:, :2], axis=-1)
-
-    speed = jax.vmap(landing_speed)(jnp.array([LEFT, RIGHT])).reshape(-1)
+    worst = jax.vmap(lambda m: worst_score_within(cands.direction, m, regions, planner.w1))(margins)
+    speed = landing_features(state, params, planner)[3]
     speed = jnp.concatenate([jnp.full(3, jnp.nan, speed.dtype), speed])
     return dict(valid=cands.valid, caught=cands.caught, raw=raw, worst=worst, speed=speed,
                 unavoidable=~jnp.any(regions.valid))
@@ -178,20 +144,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     runner.enable_compile_cache()
 
-    config = load_sweep(args.sweep)
-    frame = read_dataset(args.dataset)
-    if "oracle_candidate_harmless" not in frame.columns:
-        print(f"error: {args.dataset}: not an oracle-tier dataset (no oracle_candidate_harmless column)",
-              file=sys.stderr)
-        return 2
-    frame = frame.sort_values("push_id").reset_index(drop=True)
-    grid = push_grid(config, 0)
-    if len(frame) != len(grid):
-        print(f"error: {args.dataset}: {len(frame)} rows, but {args.sweep} has {len(grid)} pushes", file=sys.stderr)
-        return 2
+    config, frame = load_oracle(args.sweep, args.dataset, "oracle_candidate_harmless")
     ctx = runner.context(config, 0, 0)
     planner = ctx.planner_configs[0]
-    states, triggered, steady = pass1_states(config, config.chunk_size)
+    states, triggered, steady = latched_states(config, config.chunk_size)
     objects = jnp.asarray(runner.scene_objects(config, 0))[:, :3]  # [x, y, r], as validate's planner call
     own = tuple(float(m) for m in np.round(np.rad2deg(np.asarray(planner.score_margins, np.float64)), 3))
     grid_deg = tuple(sorted(set(MARGINS_DEG) | set(own)))

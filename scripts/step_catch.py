@@ -36,11 +36,8 @@ from mjxfall.kernels.planner import evaluate_candidates, stance_tipping, step_la
 from mjxfall.kernels.robot_params import LEFT, RIGHT  # noqa: E402
 from mjxfall.kernels.strategies import step_targets  # noqa: E402
 from mjxfall.kernels.support import capture_point, polygon_signed_distance  # noqa: E402
-from mjxfall.store import read_dataset  # noqa: E402
 from mjxfall.sweep import runner  # noqa: E402
-from mjxfall.sweep.config import load_sweep  # noqa: E402
-from mjxfall.sweep.grid import push_grid  # noqa: E402
-from scripts.calibrate_single_support import latched_states  # noqa: E402
+from scripts.calibrate_single_support import latched_states, load_oracle  # noqa: E402
 
 DEPTHS_M = (0.0, 0.02, 0.04, 0.06, 0.08, 0.10)
 
@@ -79,17 +76,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     runner.enable_compile_cache()
 
-    config = load_sweep(args.sweep)
-    frame = read_dataset(args.dataset).sort_values("push_id")
-    if "oracle_candidate_status" not in frame.columns:
-        print(f"error: {args.dataset}: not an oracle-tier dataset (no oracle_candidate_status column)", file=sys.stderr)
-        return 2
+    config, frame = load_oracle(args.sweep, args.dataset, "oracle_candidate_status")
     ctx = runner.context(config, 0, 0)
-    grid = push_grid(config, 0)
-    if len(frame) != len(grid):
-        print(f"error: {args.dataset}: {len(frame)} rows, but {args.sweep} has {len(grid)} pushes", file=sys.stderr)
-        return 2
-    states, triggered = latched_states(config, config.chunk_size)
+    states, triggered, _ = latched_states(config, config.chunk_size)
     planner = ctx.planner_configs[0]
     caught, valid, depth, speed, duration, height = jax.tree.map(np.asarray, jax.jit(jax.vmap(
         lambda s: landing_features(s, ctx.params, planner)))(states))
