@@ -53,6 +53,15 @@ FELL = ("fell", "unavoidable")
 TARGET_MEDIAN_DEG, TARGET_P90_DEG = 5.0, 15.0
 
 
+def oracle_parser(doc: str, out_name: str) -> argparse.ArgumentParser:
+    """The oracle scripts' command line: the sweep TOML, its oracle dataset, ``--out`` (default out/``out_name``)."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("sweep", help="the sweep TOML the oracle dataset was made with")
+    ap.add_argument("dataset", help="its oracle-tier dataset folder")
+    ap.add_argument("--out", default=str(ROOT / "out" / out_name))
+    return ap
+
+
 def load_oracle(sweep: str, dataset: str, column: str):
     """The sweep's resolved config and its oracle dataset's rows in push order (model 0, scene 0).
 
@@ -114,13 +123,10 @@ def summary(err, rows) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("sweep", help="the sweep TOML the oracle dataset was made with")
-    ap.add_argument("dataset", help="its oracle-tier dataset folder")
+    ap = oracle_parser(__doc__, "calibrate_single_support.json")
     ap.add_argument("--lengths", type=float, nargs="+", default=[0.6, 0.75, 0.9, 1.0])
     ap.add_argument("--widths", type=float, nargs="+", default=[0.1, 0.2, 0.35, 0.5, 1.0])
     ap.add_argument("--unload", type=float, nargs="+", default=[0.05, 0.075, 0.1, 0.125, 0.15], help="s")
-    ap.add_argument("--out", default=str(ROOT / "out" / "calibrate_single_support.json"))
     args = ap.parse_args(argv)
     runner.enable_compile_cache()
 

@@ -40,7 +40,6 @@ Writes ``out/planner_rules.json``. Only model 0, scene 0 and planner variant 0 a
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 import pathlib
@@ -57,7 +56,7 @@ from mjxfall.kernels.geometry import safe_fall_regions  # noqa: E402
 from mjxfall.kernels.planner import evaluate_candidates  # noqa: E402
 from mjxfall.kernels.scoring import score_directions, worst_score_within  # noqa: E402
 from mjxfall.sweep import runner  # noqa: E402
-from scripts.calibrate_single_support import latched_states, load_oracle  # noqa: E402
+from scripts.calibrate_single_support import latched_states, load_oracle, oracle_parser  # noqa: E402
 from scripts.step_catch import landing_features  # noqa: E402
 
 MARGINS_DEG = (0.0, 5.0, 10.0, 15.0, 20.0, 30.0)
@@ -137,11 +136,7 @@ def metrics(chosen, score, frame, rows):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("sweep", help="the sweep TOML the oracle dataset was made with")
-    ap.add_argument("dataset", help="its oracle-tier dataset folder")
-    ap.add_argument("--out", default=str(ROOT / "out" / "planner_rules.json"))
-    args = ap.parse_args(argv)
+    args = oracle_parser(__doc__, "planner_rules.json").parse_args(argv)
     runner.enable_compile_cache()
 
     config, frame = load_oracle(args.sweep, args.dataset, "oracle_candidate_harmless")

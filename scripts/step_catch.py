@@ -20,7 +20,6 @@ of the sweep are read; the sweep's trigger settings are used for pass 1.
 
 from __future__ import annotations
 
-import argparse
 import json
 import pathlib
 import sys
@@ -37,7 +36,7 @@ from mjxfall.kernels.robot_params import LEFT, RIGHT  # noqa: E402
 from mjxfall.kernels.strategies import step_targets  # noqa: E402
 from mjxfall.kernels.support import capture_point, polygon_signed_distance  # noqa: E402
 from mjxfall.sweep import runner  # noqa: E402
-from scripts.calibrate_single_support import latched_states, load_oracle  # noqa: E402
+from scripts.calibrate_single_support import latched_states, load_oracle, oracle_parser  # noqa: E402
 
 DEPTHS_M = (0.0, 0.02, 0.04, 0.06, 0.08, 0.10)
 
@@ -69,11 +68,7 @@ def share(n: int, d: int) -> float:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("sweep", help="the sweep TOML the oracle dataset was made with")
-    ap.add_argument("dataset", help="its oracle-tier dataset folder")
-    ap.add_argument("--out", default=str(ROOT / "out" / "step_catch.json"))
-    args = ap.parse_args(argv)
+    args = oracle_parser(__doc__, "step_catch.json").parse_args(argv)
     runner.enable_compile_cache()
 
     config, frame = load_oracle(args.sweep, args.dataset, "oracle_candidate_status")
