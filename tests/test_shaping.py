@@ -205,10 +205,13 @@ def test_shaping_runs_when_and_only_when_asked(variants, robot):
     assert (part.whole_steps == 0).all()
     assert (part.partial_steps[~plan.partial_shaping] == 0).all()
     assert (part.partial_steps[plan.partial_shaping] > 0).all()
-    # "all": whole-body shaping starts after the strategy wherever the fall went unsafe.
+    # "all": whole-body shaping starts after the strategy wherever the fall went unsafe, and never after a plan
+    # whose choice was safe over its error cone (pass2.whole_body_allowed).
     started = np.isfinite(full.whole_start)
     np.testing.assert_array_equal(started, full.whole_steps > 0)
     assert started.any()
+    cone_safe = plan.predicted_score <= 1.0
+    assert cone_safe.any() and not started[cone_safe].any()
     print("whole-body start (s after control)", full.whole_start, "steps", full.whole_steps,
           "partial steps", full.partial_steps, "max shaping speed", full.max_speed)
     assert (full.max_speed <= sh.DEFAULT_SPEED_FRACTION * robot.velocity_limit.max() + 1e-4).all()
@@ -265,6 +268,23 @@ def hook(robot, mx):
         return np.asarray(qd), jax.tree.map(np.asarray, hs)
 
     return run
+
+
+def test_no_whole_body_shaping_after_a_plan_safe_over_its_error_cone(robot, hook):
+    """A robot leaning 20 deg towards the right post (the certain, unsafe fall whole-body shaping starts on) under
+    plans of six predicted scores: where the plan's choice was safe over its error cone (<= 1; 0: caught) the
+    shaper does not start (``pass2.whole_body_allowed``); where it was not (> 1; inf: no region), it does."""
+    from mjxfall.kernels.strategies import Strategy
+    from mjxfall.sim.pass2 import whole_body_allowed
+
+    scores = np.array([0.0, 0.4, 1.0, 1.2, 1.9, np.inf], np.float32)
+    whole = np.asarray(whole_body_allowed(jnp.asarray(scores)))
+    np.testing.assert_array_equal(whole, [False, False, False, True, True, True])
+    datas = [_moving_state(robot, -80.0, 0.6, tilt_deg=20.0)] * N_HOOK
+    qd, hs = hook(datas, np.full(N_HOOK, Strategy.NO_ACTION), [False] * N_HOOK, whole, np.full(N_HOOK, np.nan))
+    speed = np.abs(qd).max(axis=1)
+    np.testing.assert_array_equal(hs.whole_active, whole)
+    assert (speed[~whole] == 0.0).all() and (speed[whole] > 1e-3).all()
 
 
 def test_hook_is_finite_on_random_states(robot, hook):

@@ -39,7 +39,7 @@ from mjxfall.sim import controller as ctl
 from mjxfall.sim import execution as ex
 from mjxfall.sim import outcomes, rollout
 from mjxfall.sim.outcomes import GeomTables, Status
-from mjxfall.sim.pass2 import pass2
+from mjxfall.sim.pass2 import pass2, whole_body_allowed
 from mjxfall.sim.rollout import RolloutConfig
 
 #: Why the planner rejected a candidate (bit flags of ``OracleResult.rejected``).
@@ -220,7 +220,8 @@ def oracle(
     for i, k in enumerate(rows_run):
         p2 = pass2(mjx_model, robot, pushes, objects, validation.pass1, candidate_plans(plans, robot, k),
                    rollout_config, controller, tables=tables, robot_params=robot_params,
-                   desired_direction=desired[:, k])
+                   desired_direction=desired[:, k],
+                   whole_body=whole_body_allowed(plans.candidates.score[:, k]))
         out = jax.device_get(p2.outcome)
         status[:, k] = out.status
         hit[:, k] = out.hit

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 from mjxfall import _struct
-from mjxfall.kernels.planner import Plan
+from mjxfall.kernels.planner import CONE_SAFE, Plan
 from mjxfall.kernels.push import Push, push_start
 from mjxfall.kernels.robot_params import RobotParams
 from mjxfall.sim import controller as ctl
@@ -220,21 +220,40 @@ def _f32_plan(eplans: ex.ExecutionPlan) -> ex.ExecutionPlan:
     )
 
 
-def shaping_contexts(objects, com_at_control, partial, robot_params: RobotParams, reach_factor) -> sh.ShapingContext:
+def whole_body_allowed(predicted_score):
+    """Whether whole-body shaping may start after the strategy: only where the plan's choice is not safe over its
+    error cone (``planner.candidate_scores``), (B,) bool.
+
+    A choice safe over its cone is trusted over the fall direction the
+    shaper monitors later: on the ring of posts every push whole-body
+    shaping harmed (6) had such a plan, and none of the 10 it helped did
+    (README "Error cones in the score").
+    """
+    return ~(jnp.asarray(predicted_score) <= CONE_SAFE)
+
+
+def shaping_contexts(objects, com_at_control, partial, robot_params: RobotParams, reach_factor,
+                     whole=None) -> sh.ShapingContext:
     """Batched ``shaping.make_shaping_context``: the safe regions of every env, once.
 
     Args:
       objects: (B, N, 4) world rows. com_at_control: (B, 3) m.
       partial: (B,) bool, the plans' partial-shaping flags.
       robot_params: RobotParams. reach_factor: the planner's.
+      whole: (B,) bool, whole-body shaping allowed (``whole_body_allowed``); None: everywhere.
     """
+    partial = jnp.asarray(partial, bool)
+    whole = jnp.ones(partial.shape, bool) if whole is None else jnp.asarray(whole, bool)
     return _contexts_jit(jnp.asarray(objects, jnp.float32), jnp.asarray(com_at_control, jnp.float32),
-                         jnp.asarray(partial, bool), robot_params, jnp.asarray(reach_factor, jnp.float32))
+                         partial, whole, robot_params, jnp.asarray(reach_factor, jnp.float32))
 
 
 @jax.jit
-def _contexts_jit(objects, com, partial, robot_params, reach):
-    return jax.vmap(sh.make_shaping_context, in_axes=(0, 0, 0, None, None))(objects, com, partial, robot_params, reach)
+def _contexts_jit(objects, com, partial, whole, robot_params, reach):
+    def one(o, c, p, w):
+        return sh.make_shaping_context(o, c, p, robot_params, reach, enable_whole=w)
+
+    return jax.vmap(one)(objects, com, partial, whole)
 
 
 @jax.jit
@@ -258,6 +277,7 @@ def pass2(
     tables: Optional[GeomTables] = None,
     robot_params: Optional[RobotParams] = None,
     desired_direction=None,
+    whole_body=None,
 ) -> Pass2Result:
     """Pass 2 of a batch: execute the plans from the latched control-trigger states.
 
@@ -274,6 +294,9 @@ def pass2(
         (default ``robot.planner_params()``); the reach factor is
         ``config.planner.reach_factor``.
       desired_direction: (B,) rad, overrides the plan's desired direction.
+      whole_body: (B,) bool, overrides where whole-body shaping may start
+        (a Plan's own: ``whole_body_allowed`` of its predicted score; an
+        ExecutionPlan's: everywhere).
 
     Returns:
       Pass2Result (batch axis B). Compiled once per (robot, B, N, static
@@ -291,19 +314,23 @@ def pass2(
         eplans = execution_plans(plans, robot)
         desired = plans.desired_direction
         partial = plans.partial_shaping
+        whole = whole_body_allowed(plans.predicted_score)
     else:
         eplans = plans
         desired = jnp.full((batch,), jnp.nan, jnp.float32)
         partial = jnp.zeros((batch,), bool)
+        whole = jnp.ones((batch,), bool)
     if desired_direction is not None:
         desired = desired_direction
         partial = jnp.isfinite(jnp.asarray(desired))
+    if whole_body is not None:
+        whole = jnp.asarray(whole_body, bool)
     desired = jnp.asarray(desired, jnp.float32)
     executed = jnp.asarray(p1.control_triggered, bool)
     contexts = None
     if controller.shaper is not None:
         rp = robot.planner_params() if robot_params is None else robot_params
-        contexts = shaping_contexts(objects, p1.com_at_control, partial, rp, config.planner.reach_factor)
+        contexts = shaping_contexts(objects, p1.com_at_control, partial, rp, config.planner.reach_factor, whole)
     args = rollout.placed_like_model(_strong((pushes, objects, latched, _f32_plan(eplans), desired,
                                               jnp.asarray(p1.com_at_control), ~executed, contexts)), mjx_model)
     warp = engine.engine_for(config.impl, robot, rollout.refill_slots(config, batch), mjx_model)
@@ -330,4 +357,4 @@ def pass2(
     )
 
 
-__all__ = ["Pass2Result", "execution_plans", "pass2", "shaping_contexts"]
+__all__ = ["Pass2Result", "execution_plans", "pass2", "shaping_contexts", "whole_body_allowed"]
