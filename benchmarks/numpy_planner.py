@@ -666,9 +666,7 @@ def plan_fall(com_pos, com_vel, centers, yaws, contact, objects, steady, robot, 
         chosen = int(np.argmin(score))
     predicted = float(direction[chosen])
     # Shaping only where the predicted direction itself is unsafe (its score without the error cone).
-    centre = score_direction(predicted, regions, w1) if valid[chosen] else math.inf
-    centre = 0.0 if caught[chosen] and math.isfinite(centre) else centre
-    partial = bool(centre > 1.0 and not unavoidable)
+    partial = bool(not caught[chosen] and score_direction(predicted, regions, w1) > 1.0 and not unavoidable)
     desired = nearest_safe_bisector(predicted, regions) if partial else predicted
     is_step = strategy[chosen] >= STEP_LEFT
     return dict(

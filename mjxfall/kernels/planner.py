@@ -713,8 +713,8 @@ def plan_fall(state: RobotState, objects, steady, robot: RobotParams, config: Pl
     # Shaping steers the fall only where its predicted direction itself is unsafe, not where merely its error
     # cone reaches an object: turning a fall that is predicted safe swings the arms towards what it would miss
     # (on the paper grid, shaping the cone-unsafe No Action choices hit 7 pushes the baseline left harmless).
-    centre_score = candidate_scores(predicted, cands.caught[chosen], cands.valid[chosen], regions, config.w1)
-    partial = (centre_score > 1.0) & ~unavoidable
+    # (The chosen candidate is valid wherever a safe region exists.)
+    partial = ~cands.caught[chosen] & (score_directions(predicted, regions, config.w1) > 1.0) & ~unavoidable
     aim = nearest_safe_bisector(predicted, regions)
     if config.refine_shaping_steps > 0:
         aim = refine_desired_direction(predicted, regions, config)
