@@ -105,6 +105,7 @@ class NumpyConfig:
     w1: np.ndarray
     reach_factor: np.ndarray
     fall_margin: np.ndarray
+    lateral_fall_margin: np.ndarray
     inclination_limit: np.ndarray
     collinear_tolerance: np.ndarray
     control_time_limit: np.ndarray
@@ -127,8 +128,8 @@ def numpy_robot(robot, dtype=np.float64) -> NumpyRobot:
 
 def numpy_config(config, dtype=np.float64) -> NumpyConfig:
     """Convert a ``PlannerConfig`` pytree to NumPy (static fields kept as Python numbers)."""
-    traced = ["step_radii", "step_angles", "w1", "reach_factor", "fall_margin", "inclination_limit",
-              "collinear_tolerance", "control_time_limit", "score_margins"]
+    traced = ["step_radii", "step_angles", "w1", "reach_factor", "fall_margin", "lateral_fall_margin",
+              "inclination_limit", "collinear_tolerance", "control_time_limit", "score_margins"]
     values = {n: np.asarray(getattr(config, n), dtype=dtype) for n in traced}
     return NumpyConfig(
         **values,
@@ -704,14 +705,31 @@ def impulse_push_state(direction, force, duration, height, robot: NumpyRobot):
     return com_pos, com_vel
 
 
+def exit_direction(cp, edges: Edges):
+    """The unit outward direction where the capture point leaves the polygon: the nearest edge's normal, or
+    at a vertex (cp outside) the direction from it to cp (triggers.directional_margin)."""
+    point, edge, is_vertex, _, signed = nearest_boundary(cp, edges)
+    gap = cp - point
+    size = float(np.hypot(*gap))
+    if is_vertex and signed > 0 and size > 1e-9:
+        return gap / size
+    if edges.proper[edge]:
+        return edges.normal[edge]
+    return gap / size if size > 1e-9 else np.array([1.0, 0.0])
+
+
 def to_control_trigger(direction, force, duration, height, robot: NumpyRobot, config: NumpyConfig):
     """Impulse, fall trigger, tipping on both feet, control trigger (push.to_control_trigger)."""
     dtype = robot.dtype
     com_pos, com_vel = impulse_push_state(direction, force, duration, height, robot)
     contact = np.ones(2, bool)
     polygon, mask = support_polygon(robot.foot_positions, robot.foot_yaws, robot.sole_half_extents, contact)
-    signed = nearest_boundary(capture_point(com_pos, com_vel), Edges(polygon, mask))[4]
-    falls = bool(signed > config.fall_margin or 0.0 > config.inclination_limit)
+    cp = capture_point(com_pos, com_vel)
+    edges = Edges(polygon, mask)
+    heading = math.atan2(np.sin(robot.foot_yaws).sum(), np.cos(robot.foot_yaws).sum())
+    margin = float(config.fall_margin) + float(config.lateral_fall_margin) * abs(
+        float(np.dot(exit_direction(cp, edges), [-math.sin(heading), math.cos(heading)])))
+    falls = bool(nearest_boundary(cp, edges)[4] > margin or 0.0 > config.inclination_limit)
     tipping = predict_fall(com_pos, com_vel, polygon, mask, robot.touchdown_height, config.dt, config.n_steps)
     stride = config.control_stride
     samples_pos, samples_vel = tipping.path_pos[::stride], tipping.path_vel[::stride]

@@ -48,7 +48,13 @@ from mjxfall.kernels.support import (
     sole_corners,
     support_polygon,
 )
-from mjxfall.kernels.triggers import collinearity_residual, control_trigger, fall_trigger, first_control_trigger
+from mjxfall.kernels.triggers import (
+    collinearity_residual,
+    control_trigger,
+    directional_margin,
+    fall_trigger,
+    first_control_trigger,
+)
 
 __version__ = "0.1.0"
 
@@ -80,6 +86,7 @@ __all__ = [
     "desired_inertia",
     "evaluate_candidates",
     "fall_rotation_axis",
+    "directional_margin",
     "fall_trigger",
     "first_control_trigger",
     "impulse_push_state",

@@ -2,8 +2,9 @@
 
 The fall trigger (DESIGN 3.4) ends balancing: from then on the joints are
 locked and the robot tips as a rigid body. It fires when the capture point
-is more than ``fall_margin`` outside the support polygon or the trunk is
-inclined past ``inclination_limit``. This script runs MJX pass 1 (the
+is more than ``fall_margin`` (plus ``lateral_fall_margin`` for a sideways
+exit) outside the support polygon or the trunk is inclined past
+``inclination_limit``. This script runs MJX pass 1 (the
 no-controller baseline) on the paper scene grid (36 directions x 15 forces,
 100 ms pushes at the CoM height) once per trigger setting (the settings are
 traced: one compiled program serves them all) and measures, per setting:
@@ -21,6 +22,7 @@ The figures are ``mjxfall.report.tables.trigger_stats``'s. Prints a
 table and writes JSON (default ``out/fall_trigger.json``).
 
     .venv/bin/python scripts/fall_trigger.py [--margins 0 0.01 0.02 0.04] [--limits 30] [--confirm-times 0 0.04]
+        [--lateral-margins 0 0.06 0.09]
 
 ``--confirm-times`` asks the trigger's condition to hold that long (s) in a
 row before it fires (``make_rollout_config(fall_confirm_time=...)``).
@@ -87,6 +89,8 @@ def main(argv=None) -> int:
     ap.add_argument("--margins", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.03, 0.05, 0.06, 0.08], help="m")
     ap.add_argument("--confirm-times", type=float, nargs="+", default=[0.0],
                     help="s the trigger's condition must hold before it fires (each compiles its own pass 1)")
+    ap.add_argument("--lateral-margins", type=float, nargs="+", default=[0.0],
+                    help="extra margin for a sideways exit, m (PlannerConfig.lateral_fall_margin)")
     ap.add_argument("--limits", type=float, nargs="+", default=None,
                     help="inclination limits, deg (default: the planner's)")
     ap.add_argument("--directions", type=int, default=36)
@@ -118,10 +122,14 @@ def main(argv=None) -> int:
 
     rows = []
     print(f"{n} pushes; pass 1 per setting (the first includes the compile)")
-    print(f"{'confirm s':>9} {'margin m':>9} {'incl deg':>9} {'triggers':>9} {'false':>6} {'false %':>8} "
+    print(f"{'confirm s':>9} {'margin m':>9} {'lateral m':>9} {'incl deg':>9} {'triggers':>9} {'false':>6} "
+          f"{'false %':>8} "
           f"{'caught':>7} {'delayed':>8} {'missed':>7} {'falls':>6} {'lead med s':>11} {'lead p10 s':>11} {'wall s':>7}")
-    for confirm, limit, margin in ((c, lim, m) for c in args.confirm_times for lim in limits for m in args.margins):
-        planner = base.replace(fall_margin=jnp.float32(margin), inclination_limit=jnp.float32(math.radians(limit)))
+    settings = ((c, lim, m, lat) for c in args.confirm_times for lim in limits for m in args.margins
+                for lat in args.lateral_margins)
+    for confirm, limit, margin, lateral in settings:
+        planner = base.replace(fall_margin=jnp.float32(margin), inclination_limit=jnp.float32(math.radians(limit)),
+                               lateral_fall_margin=jnp.float32(lateral))
         config = rollout.make_rollout_config(robot.mj_model.opt.timestep, horizon=args.horizon, planner=planner,
                                              fall_confirm_time=confirm)
         t0 = time.perf_counter()
@@ -129,9 +137,10 @@ def main(argv=None) -> int:
         wall = time.perf_counter() - t0
         row = trigger_row(p1, margin, limit)
         row["confirm_s"] = confirm
+        row["lateral_margin_m"] = lateral
         row["wall_s"] = wall
         rows.append(row)
-        print(f"{confirm:9.3f} {margin:9.3f} {limit:9.1f} {row['triggers']:9d} {row['false_alarms']:6d} "
+        print(f"{confirm:9.3f} {margin:9.3f} {lateral:9.3f} {limit:9.1f} {row['triggers']:9d} {row['false_alarms']:6d} "
               f"{row['false_alarm_pct']:8.1f} {row['false_caught']:7d} {row['false_delayed']:8d} "
               f"{row['missed_falls']:7d} {row['baseline_falls']:6d} {row['lead_median_s']:11.3f} "
               f"{row['lead_p10_s']:11.3f} {wall:7.1f}")

@@ -168,3 +168,30 @@ def test_benchmark_imports_neither_mujoco_nor_pydantic():
     )
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_lateral_fall_margin_spares_sideways_pushes_in_both_planners():
+    """``lateral_fall_margin`` in the plan tier's fall trigger, JAX and NumPy alike: of pushes just past the
+    capture point's threshold, the sideways ones no longer trigger, the forward and backward ones still do."""
+    from mjxfall.kernels.planner import make_planner_config
+    from mjxfall.kernels.push import to_control_trigger
+
+    directions = np.deg2rad([0.0, 90.0, 180.0, 270.0, 45.0])
+    forces = np.linspace(100.0, 400.0, 61)  # 5 N apart
+    d, f = (a.ravel() for a in np.meshgrid(directions, forces, indexing="ij"))
+    push = Push(direction=jnp.asarray(d, jnp.float32), force=jnp.asarray(f, jnp.float32),
+                duration=jnp.full(d.size, 0.1, jnp.float32), height=jnp.full(d.size, 0.65, jnp.float32))
+    falls = {}
+    for lateral in (0.0, 0.06):
+        config = make_planner_config(lateral_fall_margin=lateral)
+        got = np.asarray(jax.jit(jax.vmap(lambda p: to_control_trigger(p, ROBOT, config).falls))(push))
+        want = [npp.to_control_trigger(np.float32(a), np.float32(b), np.float32(0.1), np.float32(0.65),
+                                       npp.numpy_robot(ROBOT), npp.numpy_config(config))["falls"]
+                for a, b in zip(d, f)]
+        np.testing.assert_array_equal(got, want)
+        falls[lateral] = got.reshape(len(directions), len(forces))
+    # Forward, backward, and 45 deg (its capture point leaves the 0.22 x 0.33 m polygon through the toes).
+    sagittal, sideways = [0, 2, 4], [1, 3]
+    np.testing.assert_array_equal(falls[0.06][sagittal], falls[0.0][sagittal])
+    assert (falls[0.06][sideways] <= falls[0.0][sideways]).all()
+    assert falls[0.0][sideways].sum() - falls[0.06][sideways].sum() >= 2  # at least one force spared per side

@@ -205,6 +205,19 @@ def test_planner_pendulum_kernel_enters_the_config_only_when_set(workdir):
     assert named.planner_variants[0].to_config().pendulum == "pallas"
 
 
+def test_lateral_fall_margin_enters_the_config_only_when_set(workdir):
+    """``[planner] lateral_fall_margin``: 0 (the default) leaves the resolved JSON, and so the bundled datasets'
+    identity, as it was; a margin enters it and reaches the kernels' PlannerConfig."""
+    from mjxfall.sweep.config import load_sweep
+
+    plain = load_sweep(_write(workdir, "lateral_none.toml", PLAN_TOML))
+    zero = load_sweep(_write(workdir, "lateral_zero.toml", PLAN_TOML + '\n[planner]\nlateral_fall_margin = 0.0\n'))
+    assert '"lateral_fall_margin"' not in zero.json() and zero.sha256 == plain.sha256
+    set_ = load_sweep(_write(workdir, "lateral_set.toml", PLAN_TOML + '\n[planner]\nlateral_fall_margin = 0.06\n'))
+    assert '"lateral_fall_margin":0.06' in set_.json() and set_.sha256 != plain.sha256
+    assert float(set_.planner_variants[0].to_config().lateral_fall_margin) == pytest.approx(0.06)
+
+
 # --------------------------------------------------------------------------
 # Bad input: one line, exit 2, nothing written.
 
@@ -236,6 +249,8 @@ BAD = {
         "durations_s = [0.1]", "durations_s = [0.1]\nwalk_speeds_mps = [0.1, 0.2]"),
         "controller.pre_fall_params.step_length: set either it or grid.walk_speeds_mps"),
     "bad_pendulum_kernel": (PLAN_TOML + '\n[planner]\npendulum = "triton"\n', "planner.pendulum"),
+    "negative_lateral_margin": (PLAN_TOML + '\n[planner]\nlateral_fall_margin = -0.01\n',
+                                "planner.lateral_fall_margin"),
     "score_margins_two": (PLAN_TOML + '\n[planner]\nscore_margins_deg = [10, 15]\n', "planner.score_margins_deg"),
     "score_margin_too_wide": (PLAN_TOML + '\n[planner]\nscore_margins_deg = [10, 15, 90]\n',
                               "planner.score_margins_deg[2]"),

@@ -8,7 +8,13 @@ import pytest
 from mjxfall.kernels.robot_params import LEFT, RIGHT
 from mjxfall.kernels.strategies import allowable_step, damped_pinv, step_targets, step_time, swing_leg_jacobian
 from mjxfall.kernels.support import support_polygon
-from mjxfall.kernels.triggers import collinearity_residual, control_trigger, fall_trigger, first_control_trigger
+from mjxfall.kernels.triggers import (
+    collinearity_residual,
+    control_trigger,
+    directional_margin,
+    fall_trigger,
+    first_control_trigger,
+)
 from mjxfall.robot import asimo_like_params
 
 ROBOT = asimo_like_params()
@@ -135,3 +141,24 @@ def test_time_limit_fires_on_the_sample_that_reaches_it_in_float32():
     times = jnp.arange(20, dtype=jnp.float32) * jnp.float32(0.02)
     index, steady = first_control_trigger(jnp.asarray(wiggle, jnp.float32), times, 1e-4, jnp.float32(0.2), 5)
     assert int(index) == 10 and not bool(steady)
+
+
+def test_directional_margin_grows_with_a_sideways_exit():
+    """margin + lateral |u . y|: the full lateral margin off the side edges, none off the toes, partial at a corner."""
+    polygon, mask = support_polygon(ROBOT.foot_positions, ROBOT.foot_yaws, ROBOT.sole_half_extents, jnp.ones(2, bool))
+    front = float(ROBOT.sole_half_extents[0, 0])
+    side = float(np.max(np.asarray(polygon)[np.asarray(mask), 1]))
+    def margin(cp, heading=0.0):
+        return float(directional_margin(jnp.asarray(cp, jnp.float32), polygon, mask, 0.01, 0.05, heading))
+
+    assert margin([front + 0.03, 0.0]) == pytest.approx(0.01, abs=1e-6)
+    assert margin([0.0, side + 0.03]) == pytest.approx(0.06, abs=1e-6)
+    assert margin([0.0, -side - 0.03]) == pytest.approx(0.06, abs=1e-6)
+    corner = np.asarray(polygon)[np.argmax(np.asarray(polygon) @ np.array([1.0, 1.0]))]
+    assert margin(corner + 0.03) == pytest.approx(0.01 + 0.05 * np.sqrt(0.5), abs=1e-4)
+    # The lateral axis turns with the robot: heading 90 deg makes x sideways.
+    assert margin([front + 0.03, 0.0], heading=np.pi / 2) == pytest.approx(0.06, abs=1e-6)
+    # The trigger with it: a capture point 3 cm out of the side does not fire; 3 cm out of the toes does.
+    cp_side, cp_front = jnp.array([0.0, side + 0.03]), jnp.array([front + 0.03, 0.0])
+    assert not bool(fall_trigger(cp_side, polygon, mask, margin(cp_side), 0.0, 0.3))
+    assert bool(fall_trigger(cp_front, polygon, mask, margin(cp_front), 0.0, 0.3))

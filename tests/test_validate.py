@@ -366,8 +366,11 @@ def test_a_fall_margin_spares_pushes_the_locked_robot_catches(mx, robot, config)
     the module's compiled program (same shapes and static settings; the
     margin is traced). Measured: envs 0 / 2 trigger at 0.545 s and are
     caught at 0 m; env 1 triggers at 0.09 s at 0 m and 0.315 s at 0.06 m,
-    env 3 at 0.16 s and 0.755 s (touchdown 1.67 s). The README's "Fall
-    trigger" has the trade over the paper grid, and why 0 m stays the default.
+    env 3 at 0.16 s and 0.755 s (touchdown 1.67 s). A 0.06 m lateral margin
+    (``PlannerConfig.lateral_fall_margin``: only for a sideways exit) spares
+    the sideways pushes as well and triggers the forward ones at the very
+    instant the 0 m margin does. The README's "Fall trigger" has the trade
+    over the paper grid, and why 0 m stays the default.
     """
     from mjxfall.kernels.planner import make_planner_config
 
@@ -378,20 +381,23 @@ def test_a_fall_margin_spares_pushes_the_locked_robot_catches(mx, robot, config)
     pushes = Push(direction=f32(np.deg2rad([90.0, 0.0, -90.0, 0.0])), force=f32([300.0, 350.0, 300.0, 300.0]),
                   duration=f32(np.full(B, PUSH_S)), height=f32(np.full(B, com_height)))
     empty = jnp.zeros((B, N_OBJ, 4), jnp.float32)
-    edge, spared = (jax.tree.map(np.asarray, rollout.pass1(
-        mx, robot, pushes, empty, config.replace(planner=make_planner_config(fall_margin=m)))) for m in (0.0, margin))
-    for name, r in (("0 m", edge), (f"{margin} m", spared)):
+    edge, spared, lateral = (jax.tree.map(np.asarray, rollout.pass1(
+        mx, robot, pushes, empty, config.replace(planner=make_planner_config(**settings))))
+        for settings in ({}, {"fall_margin": margin}, {"lateral_fall_margin": margin}))
+    for name, r in (("0 m", edge), (f"{margin} m", spared), (f"{margin} m lateral", lateral)):
         print(f"{name}: triggered {r.fall_triggered.tolist()} at {np.round(r.fall_time, 3).tolist()} s, "
               f"status {[Status(int(s)).name for s in r.outcome.status]}, "
               f"touchdown {np.round(r.outcome.touchdown_time, 3).tolist()} s")
     for e in (0, 2):  # a false alarm at the edge; balancing goes on under the margin
         assert edge.fall_triggered[e] and edge.outcome.status[e] == Status.CAUGHT, e
-        assert not spared.fall_triggered[e] and spared.outcome.status[e] == Status.NO_FALL, e
-    for e in (1, 3):  # a real fall under both
-        for r in (edge, spared):
+        for r in (spared, lateral):
+            assert not r.fall_triggered[e] and r.outcome.status[e] == Status.NO_FALL, e
+    for e in (1, 3):  # a real fall under all three
+        for r in (edge, spared, lateral):
             assert r.fall_triggered[e] and r.outcome.status[e] == Status.FELL, e
         assert spared.fall_time[e] > edge.fall_time[e], e
         assert spared.outcome.touchdown_time[e] - spared.fall_time[e] > 0.5, e
+        assert lateral.fall_time[e] == edge.fall_time[e], e  # a sagittal exit keeps its lead time
 
 
 # -------------------------------------------------------------------- refill

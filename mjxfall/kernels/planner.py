@@ -45,6 +45,8 @@ class PlannerConfig:
       reach_factor: objects within this many robot heights count.
       fall_margin: capture point distance outside the polygon that triggers
         the fall, m.
+      lateral_fall_margin: extra margin for a capture point leaving the
+        polygon sideways (``triggers.directional_margin``), m.
       inclination_limit: trunk tilt that triggers the fall, rad.
       collinear_tolerance: control trigger residual, m.
       control_time_limit: plan at the latest this long after the fall
@@ -79,6 +81,7 @@ class PlannerConfig:
     w1: jax.Array
     reach_factor: jax.Array
     fall_margin: jax.Array
+    lateral_fall_margin: jax.Array
     inclination_limit: jax.Array
     collinear_tolerance: jax.Array
     control_time_limit: jax.Array
@@ -105,6 +108,7 @@ PLANNER_DEFAULTS = dict(
     w1=0.5,
     reach_factor=1.5,
     fall_margin=0.0,
+    lateral_fall_margin=0.0,
     inclination_limit_deg=20.0,
     collinear_tolerance=0.005,
     control_time_limit=0.2,
@@ -139,6 +143,7 @@ def make_planner_config(**values) -> PlannerConfig:
         w1=f32(v["w1"]),
         reach_factor=f32(v["reach_factor"]),
         fall_margin=f32(v["fall_margin"]),
+        lateral_fall_margin=f32(v["lateral_fall_margin"]),
         inclination_limit=f32(jnp.deg2rad(v["inclination_limit_deg"])),
         collinear_tolerance=f32(v["collinear_tolerance"]),
         control_time_limit=f32(v["control_time_limit"]),

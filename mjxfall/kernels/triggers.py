@@ -11,11 +11,45 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from mjxfall.kernels.support import polygon_signed_distance
+from mjxfall.kernels.support import nearest_boundary_point, polygon_signed_distance
 
 # Sample times are multiples of the control period in float32 (10 x 0.02 s is
 # 0.19999999 s); a time limit counts as reached within this tolerance, s.
 TIME_EPS = 1e-6
+
+
+def _exit_direction(point, near):
+    """Unit (2,) outward direction where ``point`` leaves the polygon: the nearest edge's outward normal, or,
+    outside at a vertex, the direction from the vertex to the point (``near``: its ``BoundaryPoint``)."""
+    off = point - near.point
+    size = jnp.linalg.norm(off)
+    toward = jnp.where(size > 1e-9, off / jnp.where(size > 1e-9, size, 1.0), near.outward_normal)
+    return jnp.where(near.is_vertex & (near.signed_distance > 0), toward, near.outward_normal)
+
+
+def directional_margin(capture_point, polygon, polygon_mask, margin, lateral_margin, heading):
+    """The fall trigger's margin (m) where the capture point leaves the polygon: more for a sideways exit.
+
+    ``margin + lateral_margin |u . y|``, with ``u`` the unit outward direction
+    of the exit (the nearest boundary point's edge normal, or at a vertex the
+    direction from it to the capture point) and ``y = (-sin heading, cos
+    heading)`` the robot's lateral axis. Why sideways differs: with both feet
+    down, a locked robot's legs and pelvis form a four-bar linkage in the
+    frontal plane, so the joint PD gives and damps a sideways tip, where a
+    lean over the toes or heels has nothing to absorb it (on the ASIMO-like
+    robot, 62 of the 64 false alarms of the 0 m trigger on the paper grid are
+    pushes 50 deg or more off the sagittal plane).
+
+    Args:
+      capture_point: (2,) m. polygon: (M, 2), polygon_mask: (M,) bool.
+      margin, lateral_margin: m. heading: the robot's yaw, rad.
+
+    Returns:
+      scalar margin, m.
+    """
+    exit_dir = _exit_direction(capture_point, nearest_boundary_point(capture_point, polygon, polygon_mask))
+    lateral = jnp.stack([-jnp.sin(heading), jnp.cos(heading)])
+    return margin + lateral_margin * jnp.abs(jnp.dot(exit_dir, lateral))
 
 
 def fall_trigger(capture_point, polygon, polygon_mask, margin, trunk_inclination, inclination_limit):

@@ -22,7 +22,9 @@ is finished (``mjxfall.sim.segments``):
    the MJX CoM state and the support polygon of the soles in contact
    (``mjxfall.sim.mjx_state``; with a pre-fall controller that steps, the
    hull of those and its next foothold), or the trunk inclination past
-   ``PlannerConfig.inclination_limit``. From then on the joints are
+   ``PlannerConfig.inclination_limit``; the capture point must be
+   ``fall_margin`` outside, plus ``lateral_fall_margin`` for a sideways exit
+   (``triggers.directional_margin``). From then on the joints are
    **locked**: the same PD targets the joint angles of the trigger instant,
    with zero speed targets.
 4. **Motors off** (latches once): zero torques once the trunk inclination
@@ -75,7 +77,7 @@ from mjxfall import _struct
 from mjxfall.kernels.planner import PlannerConfig, RobotState, default_planner_config
 from mjxfall.kernels.push import Push, push_start
 from mjxfall.kernels.support import capture_point, support_polygon
-from mjxfall.kernels.triggers import collinearity_residual, fall_trigger
+from mjxfall.kernels.triggers import collinearity_residual, directional_margin, fall_trigger
 from mjxfall.sim import engine, executables, mjx_state, outcomes, program_memory, segments
 from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
 from mjxfall.sim.pd import joint_pd_torques, torques_to_ctrl
@@ -96,7 +98,7 @@ class RolloutConfig:
 
     Attributes:
       planner: the PlannerConfig whose trigger fields are used
-        (``fall_margin``, ``inclination_limit``, ``collinear_tolerance``,
+        (``fall_margin``, ``lateral_fall_margin``, ``inclination_limit``, ``collinear_tolerance``,
         ``control_time_limit``, ``collinear_window``; the control period is
         ``control_stride * dt``).
       max_inclination: trunk inclination past which the motors go off, rad.
@@ -478,7 +480,9 @@ def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config:
     cp = capture_point(ground_com, vel)
     params = None if config.pre_fall is None else config.pre_fall.params_for(push.pre_fall_variant)
     polygon, mask = _fall_support(m, dx, ctl, robot, config, params, centres, yaws, contact)
-    trig = fall_trigger(cp, polygon, mask, pc.fall_margin, incl, pc.inclination_limit)
+    heading = jnp.arctan2(jnp.sum(jnp.sin(yaws)), jnp.sum(jnp.cos(yaws)))
+    margin = directional_margin(cp, polygon, mask, pc.fall_margin, pc.lateral_fall_margin, heading)
+    trig = fall_trigger(cp, polygon, mask, margin, incl, pc.inclination_limit)
     trigger_run = jnp.where(trig, ctl.trigger_run + 1, 0).astype(jnp.int32)
     if config.fall_confirm_steps > 1:
         trig = trigger_run >= config.fall_confirm_steps

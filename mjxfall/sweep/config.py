@@ -229,6 +229,8 @@ class PlannerSettings(_Strict):
     )
     w1: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = _default("w1")
     fall_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] = _default("fall_margin")
+    #: Added to fall_margin for a capture point leaving the polygon sideways (triggers.directional_margin).
+    lateral_fall_margin: Annotated[float, Field(ge=0, le=0.5, allow_inf_nan=False)] = _default("lateral_fall_margin")
     inclination_limit_deg: Annotated[float, Field(gt=0, lt=90, allow_inf_nan=False)] = _default(
         "inclination_limit_deg"
     )
@@ -253,6 +255,9 @@ class PlannerSettings(_Strict):
         data = handler(self)
         if self.pendulum == "auto":
             data.pop("pendulum", None)
+        # The trigger's lateral margin at 0 (as before it was a setting): left out too.
+        if self.lateral_fall_margin == 0.0:
+            data.pop("lateral_fall_margin", None)
         return data
 
     @model_validator(mode="after")
