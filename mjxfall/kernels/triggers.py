@@ -37,7 +37,7 @@ def directional_margin(capture_point, polygon, polygon_mask, margin, lateral_mar
     down, a locked robot's legs and pelvis form a four-bar linkage in the
     frontal plane, so the joint PD gives and damps a sideways tip, where a
     lean over the toes or heels has nothing to absorb it (on the ASIMO-like
-    robot, 62 of the 64 false alarms of the 0 m trigger on the paper grid are
+    robot, 60 of the 64 false alarms of the 0 m trigger on the paper grid are
     pushes 50 deg or more off the sagittal plane).
 
     Args:
