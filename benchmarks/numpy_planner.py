@@ -518,9 +518,9 @@ def score_direction(theta, regions, w1):
     return w1 * s1 + (1 - w1) * s2
 
 
-def score_within(theta, margin, regions, w1, n_samples=9):
-    """The worst score within +-margin of theta (scoring.worst_score_within): sampled, and above 1 wherever the
-    cone does not lie inside one safe region."""
+def score_within(theta, margin, regions, w1, n_samples=2):
+    """The worst score within +-margin of theta (scoring.worst_score_within): the worse of its two ends (exact
+    inside one safe region), and above 1 wherever the cone does not lie inside one."""
     samples = [theta - margin + 2.0 * margin * k / (n_samples - 1) for k in range(n_samples)]
     worst = max(score_direction(t, regions, w1) for t in samples)
     if not regions or any(width >= TWO_PI - ANGLE_EPS for _, width in regions):

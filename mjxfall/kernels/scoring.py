@@ -143,24 +143,25 @@ def worst_score_on_arc(theta, target, regions: SafeRegions, w1=0.5, n_samples: i
     return jnp.max(score_directions(arc, regions, w1), axis=-1)
 
 
-def worst_score_within(theta, margin, regions: SafeRegions, w1=0.5, n_samples: int = 9):
+def worst_score_within(theta, margin, regions: SafeRegions, w1=0.5, n_samples: int = 2):
     """The highest score within ``margin`` of ``theta``: a prediction's score over its error cone.
 
     A fall predicted to within +-margin is safe only if every direction in
     that cone is: a prediction near the edge of a safe region is as likely
-    unsafe as safe. The cone is sampled at ``n_samples`` directions, and
-    its safety is decided exactly: where the cone does not lie inside one
-    safe region (a narrow blocked arc between two samples included), the
-    result is above 1. Inside one region the score is largest at the
-    cone's ends, which are sampled, so there the value is exact. With
-    ``margin`` 0 it is ``score_directions`` of ``theta``.
+    unsafe as safe. The cone's safety is decided exactly: where it does not
+    lie inside one safe region (a narrow blocked arc included), the result
+    is above 1. Inside one region the score grows with the distance from the
+    region's bisector, so it is largest at one of the cone's two ends, and
+    those two samples (the default) give the exact value; more samples only
+    raise the value where the cone leaves its region, which is above 1
+    already. With ``margin`` 0 it is ``score_directions`` of ``theta``.
 
     Args:
       theta: directions, rad, shape S.
       margin: half-width of the cone, rad, in [0, pi/2], broadcastable to S.
       regions: SafeRegions of one scene.
       w1: the score weight.
-      n_samples: directions sampled across the cone (>= 2).
+      n_samples: directions sampled across the cone, its ends included (>= 2).
 
     Returns:
       Scores of shape S (+inf where no region exists).
