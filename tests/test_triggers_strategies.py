@@ -149,7 +149,7 @@ def test_directional_margin_grows_with_a_sideways_exit():
     front = float(ROBOT.sole_half_extents[0, 0])
     side = float(np.max(np.asarray(polygon)[np.asarray(mask), 1]))
     def margin(cp, heading=0.0):
-        return float(directional_margin(jnp.asarray(cp, jnp.float32), polygon, mask, 0.01, 0.05, heading))
+        return float(directional_margin(jnp.asarray(cp, jnp.float32), polygon, mask, 0.01, 0.05, jnp.full(2, heading)))
 
     assert margin([front + 0.03, 0.0]) == pytest.approx(0.01, abs=1e-6)
     assert margin([0.0, side + 0.03]) == pytest.approx(0.06, abs=1e-6)

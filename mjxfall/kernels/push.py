@@ -21,7 +21,7 @@ from mjxfall.kernels.planner import Plan, PlannerConfig, RobotState, plan_fall, 
 from mjxfall.kernels.robot_params import RobotParams
 from mjxfall.kernels.pendulum import predict_fall
 from mjxfall.kernels.support import capture_point, support_polygon
-from mjxfall.kernels.triggers import directional_margin, fall_trigger, first_control_trigger
+from mjxfall.kernels.triggers import fall_trigger, first_control_trigger
 
 
 @_struct.dataclass
@@ -107,10 +107,8 @@ def to_control_trigger(push: Push, robot: RobotParams, config: PlannerConfig) ->
     com_pos, com_vel = impulse_push_state(push, robot)
     contact = jnp.ones(2, bool)
     polygon, mask = support_polygon(robot.foot_positions, robot.foot_yaws, robot.sole_half_extents, contact)
-    cp = capture_point(com_pos, com_vel)
-    heading = jnp.arctan2(jnp.sum(jnp.sin(robot.foot_yaws)), jnp.sum(jnp.cos(robot.foot_yaws)))
-    margin = directional_margin(cp, polygon, mask, config.fall_margin, config.lateral_fall_margin, heading)
-    falls = fall_trigger(cp, polygon, mask, margin, jnp.zeros_like(com_pos[0]), config.inclination_limit)
+    falls = fall_trigger(capture_point(com_pos, com_vel), polygon, mask, config.fall_margin, jnp.zeros_like(com_pos[0]),
+                         config.inclination_limit, config.lateral_fall_margin, robot.foot_yaws)
     tipping = predict_fall(com_pos, com_vel, polygon, mask, robot.touchdown_height, dt=config.dt, n_steps=config.n_steps)
     stride = config.control_stride
     samples_pos = tipping.path_pos[::stride]

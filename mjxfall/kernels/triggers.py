@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from mjxfall.kernels.support import nearest_boundary_point, polygon_signed_distance
+from mjxfall.kernels.support import nearest_boundary_point
 
 # Sample times are multiples of the control period in float32 (10 x 0.02 s is
 # 0.19999999 s); a time limit counts as reached within this tolerance, s.
@@ -27,32 +27,39 @@ def _exit_direction(point, near):
     return jnp.where(near.is_vertex & (near.signed_distance > 0), toward, near.outward_normal)
 
 
-def directional_margin(capture_point, polygon, polygon_mask, margin, lateral_margin, heading):
+def _margin_at(capture_point, near, margin, lateral_margin, sole_yaws):
+    """``directional_margin`` from the capture point's nearest boundary point ``near``."""
+    heading = jnp.arctan2(jnp.sum(jnp.sin(sole_yaws)), jnp.sum(jnp.cos(sole_yaws)))
+    lateral = jnp.stack([-jnp.sin(heading), jnp.cos(heading)])
+    return margin + lateral_margin * jnp.abs(jnp.dot(_exit_direction(capture_point, near), lateral))
+
+
+def directional_margin(capture_point, polygon, polygon_mask, margin, lateral_margin, sole_yaws):
     """The fall trigger's margin (m) where the capture point leaves the polygon: more for a sideways exit.
 
     ``margin + lateral_margin |u . y|``, with ``u`` the unit outward direction
     of the exit (the nearest boundary point's edge normal, or at a vertex the
-    direction from it to the capture point) and ``y = (-sin heading, cos
-    heading)`` the robot's lateral axis. Why sideways differs: with both feet
-    down, a locked robot's legs and pelvis form a four-bar linkage in the
-    frontal plane, so the joint PD gives and damps a sideways tip, where a
-    lean over the toes or heels has nothing to absorb it (on the ASIMO-like
-    robot, 60 of the 64 false alarms of the 0 m trigger on the paper grid are
-    pushes 50 deg or more off the sagittal plane).
+    direction from it to the capture point) and ``y = (-sin h, cos h)`` the
+    robot's lateral axis, ``h`` the mean of the sole yaws. Why sideways
+    differs: with both feet down, a locked robot's legs and pelvis form a
+    four-bar linkage in the frontal plane, so the joint PD gives and damps a
+    sideways tip, where a lean over the toes or heels has nothing to absorb
+    it (on the ASIMO-like robot, 60 of the 64 false alarms of the 0 m trigger
+    on the paper grid are pushes 50 deg or more off the sagittal plane).
 
     Args:
       capture_point: (2,) m. polygon: (M, 2), polygon_mask: (M,) bool.
-      margin, lateral_margin: m. heading: the robot's yaw, rad.
+      margin, lateral_margin: m. sole_yaws: (F,) the soles' yaws, rad.
 
     Returns:
       scalar margin, m.
     """
-    exit_dir = _exit_direction(capture_point, nearest_boundary_point(capture_point, polygon, polygon_mask))
-    lateral = jnp.stack([-jnp.sin(heading), jnp.cos(heading)])
-    return margin + lateral_margin * jnp.abs(jnp.dot(exit_dir, lateral))
+    near = nearest_boundary_point(capture_point, polygon, polygon_mask)
+    return _margin_at(capture_point, near, margin, lateral_margin, sole_yaws)
 
 
-def fall_trigger(capture_point, polygon, polygon_mask, margin, trunk_inclination, inclination_limit):
+def fall_trigger(capture_point, polygon, polygon_mask, margin, trunk_inclination, inclination_limit,
+                 lateral_margin=0.0, sole_yaws=None):
     """Whether the fall is inevitable enough to stop balancing.
 
     Args:
@@ -61,12 +68,17 @@ def fall_trigger(capture_point, polygon, polygon_mask, margin, trunk_inclination
       margin: how far outside the polygon the capture point must be, m.
       trunk_inclination: trunk tilt from vertical, rad.
       inclination_limit: tilt past which the robot counts as falling, rad.
+      lateral_margin, sole_yaws: with ``sole_yaws`` ((F,) rad), the margin
+        grows by ``lateral_margin`` (m) for a sideways exit
+        (``directional_margin``, from the same nearest boundary point).
 
     Returns:
       bool scalar.
     """
-    outside = polygon_signed_distance(capture_point, polygon, polygon_mask) > margin
-    return outside | (trunk_inclination > inclination_limit)
+    near = nearest_boundary_point(capture_point, polygon, polygon_mask)
+    if sole_yaws is not None:
+        margin = _margin_at(capture_point, near, margin, lateral_margin, sole_yaws)
+    return (near.signed_distance > margin) | (trunk_inclination > inclination_limit)
 
 
 def collinearity_residual(points):

@@ -77,7 +77,7 @@ from mjxfall import _struct
 from mjxfall.kernels.planner import PlannerConfig, RobotState, default_planner_config
 from mjxfall.kernels.push import Push, push_start
 from mjxfall.kernels.support import capture_point, support_polygon
-from mjxfall.kernels.triggers import collinearity_residual, directional_margin, fall_trigger
+from mjxfall.kernels.triggers import collinearity_residual, fall_trigger
 from mjxfall.sim import engine, executables, mjx_state, outcomes, program_memory, segments
 from mjxfall.sim.outcomes import GeomTables, Monitor, Outcome
 from mjxfall.sim.pd import joint_pd_torques, torques_to_ctrl
@@ -480,9 +480,7 @@ def _controller(m: mjx.Model, dx: mjx.Data, ctl: ControllerState, robot, config:
     cp = capture_point(ground_com, vel)
     params = None if config.pre_fall is None else config.pre_fall.params_for(push.pre_fall_variant)
     polygon, mask = _fall_support(m, dx, ctl, robot, config, params, centres, yaws, contact)
-    heading = jnp.arctan2(jnp.sum(jnp.sin(yaws)), jnp.sum(jnp.cos(yaws)))
-    margin = directional_margin(cp, polygon, mask, pc.fall_margin, pc.lateral_fall_margin, heading)
-    trig = fall_trigger(cp, polygon, mask, margin, incl, pc.inclination_limit)
+    trig = fall_trigger(cp, polygon, mask, pc.fall_margin, incl, pc.inclination_limit, pc.lateral_fall_margin, yaws)
     trigger_run = jnp.where(trig, ctl.trigger_run + 1, 0).astype(jnp.int32)
     if config.fall_confirm_steps > 1:
         trig = trigger_run >= config.fall_confirm_steps
